@@ -1,0 +1,150 @@
+"""Rigid-body kinematics shared by the plant and the agents (Fossen's zyx convention).
+
+eta = [x, y, z, phi, theta, psi] in the Earth-fixed frame (m, rad);
+nu  = [u, v, w, p, q, r] in the body frame (m/s, rad/s).
+eta_dot = J(eta_2) nu with J = blockdiag(R_zyx(phi, theta, psi), T(phi, theta))
+(Fossen, Handbook of Marine Craft Hydrodynamics, eqs. 2.18 and 2.29).
+
+All functions are pure and compiled with numba (no I/O, no clock). The Euler-rate map T is singular
+at theta = +-pi/2; every function that needs T^{-1} raises `PitchSingularityError` there instead of
+returning NaN or inf.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: |cos(theta)| below this is treated as the pitch singularity (theta within ~0.06 mrad of +-90 deg).
+SINGULARITY_COS = 1e-6
+
+
+class PitchSingularityError(ValueError):
+    """Raised when the Euler-angle Jacobian is evaluated at (or next to) theta = +-90 deg."""
+
+
+@njit(cache=True)
+def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
+    """R in SO(3): rotation to the Earth frame from the body frame (Fossen eq. 2.18)."""
+    cphi, sphi = np.cos(phi), np.sin(phi)
+    cth, sth = np.cos(theta), np.sin(theta)
+    cpsi, spsi = np.cos(psi), np.sin(psi)
+    r = np.empty((3, 3))
+    r[0, 0] = cpsi * cth
+    r[0, 1] = -spsi * cphi + cpsi * sth * sphi
+    r[0, 2] = spsi * sphi + cpsi * cphi * sth
+    r[1, 0] = spsi * cth
+    r[1, 1] = cpsi * cphi + sphi * sth * spsi
+    r[1, 2] = -cpsi * sphi + sth * spsi * cphi
+    r[2, 0] = -sth
+    r[2, 1] = cth * sphi
+    r[2, 2] = cth * cphi
+    return r
+
+
+@njit(cache=True)
+def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:
+    """T(phi, theta): Euler-angle rates from body angular rates (Fossen eq. 2.29).
+
+    Raises PitchSingularityError at theta = +-90 deg.
+    """
+    cth = np.cos(theta)
+    if abs(cth) < SINGULARITY_COS:
+        raise PitchSingularityError("Euler-angle Jacobian T(phi, theta) is singular at theta = +-90 deg")
+    cphi, sphi = np.cos(phi), np.sin(phi)
+    tth = np.sin(theta) / cth
+    t = np.empty((3, 3))
+    t[0, 0] = 1.0
+    t[0, 1] = sphi * tth
+    t[0, 2] = cphi * tth
+    t[1, 0] = 0.0
+    t[1, 1] = cphi
+    t[1, 2] = -sphi
+    t[2, 0] = 0.0
+    t[2, 1] = sphi / cth
+    t[2, 2] = cphi / cth
+    return t
+
+
+@njit(cache=True)
+def euler_rate_matrix_inv(phi: float, theta: float) -> np.ndarray:
+    """T(phi, theta)^{-1}: body angular rates from Euler-angle rates (defined everywhere)."""
+    cphi, sphi = np.cos(phi), np.sin(phi)
+    cth, sth = np.cos(theta), np.sin(theta)
+    t = np.zeros((3, 3))
+    t[0, 0] = 1.0
+    t[0, 2] = -sth
+    t[1, 1] = cphi
+    t[1, 2] = cth * sphi
+    t[2, 1] = -sphi
+    t[2, 2] = cth * cphi
+    return t
+
+
+@njit(cache=True)
+def jacobian(eta: np.ndarray) -> np.ndarray:
+    """J(eta_2) in R^{6x6}: eta_dot = J nu."""
+    j = np.zeros((6, 6))
+    j[:3, :3] = rotation_zyx(eta[3], eta[4], eta[5])
+    j[3:, 3:] = euler_rate_matrix(eta[3], eta[4])
+    return j
+
+
+@njit(cache=True)
+def jacobian_inv(eta: np.ndarray) -> np.ndarray:
+    """J(eta_2)^{-1} = blockdiag(R^T, T^{-1}). Raises PitchSingularityError at theta = +-90 deg."""
+    if abs(np.cos(eta[4])) < SINGULARITY_COS:
+        raise PitchSingularityError("J(eta) is not invertible at theta = +-90 deg")
+    j = np.zeros((6, 6))
+    j[:3, :3] = rotation_zyx(eta[3], eta[4], eta[5]).T
+    j[3:, 3:] = euler_rate_matrix_inv(eta[3], eta[4])
+    return j
+
+
+@njit(cache=True)
+def eta_dot(eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """eta_dot = J(eta_2) nu (m/s, rad/s)."""
+    out = np.empty(6)
+    r = rotation_zyx(eta[3], eta[4], eta[5])
+    t = euler_rate_matrix(eta[3], eta[4])
+    for a in range(3):
+        s1 = 0.0
+        s2 = 0.0
+        for b in range(3):
+            s1 += r[a, b] * nu[b]
+            s2 += t[a, b] * nu[3 + b]
+        out[a] = s1
+        out[3 + a] = s2
+    return out
+
+
+@njit(cache=True)
+def jacobian_inv_dot(eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """d/dt J(eta_2)^{-1} along the motion (eta_dot = J nu), as a 6x6 matrix.
+
+    Rotation part: d(R^T)/dt = -S(omega) R^T with omega = nu[3:] (body rates).
+    Euler part: dT^{-1}/dt = dT^{-1}/dphi * phi_dot + dT^{-1}/dtheta * theta_dot.
+    """
+    r = rotation_zyx(eta[3], eta[4], eta[5])
+    rt = r.T
+    p, q, rr = nu[3], nu[4], nu[5]
+    s = np.zeros((3, 3))
+    s[0, 1] = -rr
+    s[0, 2] = q
+    s[1, 0] = rr
+    s[1, 2] = -p
+    s[2, 0] = -q
+    s[2, 1] = p
+    out = np.zeros((6, 6))
+    out[:3, :3] = -(s @ rt)
+    rates = euler_rate_matrix(eta[3], eta[4]) @ nu[3:]
+    phid, thd = rates[0], rates[1]
+    cphi, sphi = np.cos(eta[3]), np.sin(eta[3])
+    cth, sth = np.cos(eta[4]), np.sin(eta[4])
+    # dT^{-1}/dphi
+    out[4, 4] = -sphi * phid
+    out[4, 5] = cth * cphi * phid - sth * sphi * thd
+    out[5, 4] = -cphi * phid
+    out[5, 5] = -cth * sphi * phid - sth * cphi * thd
+    out[3, 5] = -cth * thd
+    return out
