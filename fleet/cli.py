@@ -1,0 +1,159 @@
+"""The `fleet` command: one entry point, one sub-command per job.
+
+  fleet sim SCENARIO ...      single-process engine (this module)
+  fleet paper --out DIR       the paper's 3 cases x 3 controllers, figures and table
+  fleet run SCENARIO ...      the multi-process emulator (router, plant, netem, one agent per vessel)
+  fleet demo [SCENARIO]       realtime fleet + web viewer (the project's main job)
+  fleet viewer --connect ...  attach a viewer to a running fleet
+  fleet plant|agent|netem|router   the nodes, runnable alone for multi-host runs
+  fleet netem set LINK SPEC / fleet netem show   live link control
+  fleet sweep SCENARIO ...    communication-fault sweeps
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options shared by `fleet sim` and `fleet run` (same names, same meaning)."""
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--controller", default="blc", choices=("blc", "lc", "lsmc"))
+    p.add_argument("--case", default="nominal", choices=("nominal", "disturbance", "noise"))
+    p.add_argument("--reference", default=None, choices=("shared", "slots"), help="default: the scenario's")
+    p.add_argument("--t-end", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--control-rate", type=float, default=None, help="control rate, Hz (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=None, help="default: the scenario's")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")
+    p.add_argument("--trace", default=None, metavar="FILE.npz", help="write t, eta, nu, tau at the control instants")
+    p.add_argument("--netem", default=None, metavar="SPEC",
+                   help='tc-netem-like words for all links ("delay 50ms loss 10%%") or per link ("2->3: loss 100%%")')
+
+
+def run_spec_from_args(args: argparse.Namespace):
+    """Load the scenario and resolve the run options (raises ScenarioError with the field named)."""
+    from fleet.scenario import configure, load_scenario
+
+    sc = load_scenario(args.scenario)
+    return configure(
+        sc, controller=args.controller, case=args.case, reference=args.reference, t_end=args.t_end,
+        control_hz=args.control_rate, seed=args.seed,
+    )
+
+
+def netem_from_args(run, text: str | None):
+    """The fleet link model for a run: the scenario's [netem] table, overridden by --netem text."""
+    f = run.scenario.file.netem
+    if not (f.default or f.links or text):
+        return None
+    from netem.spec import NetemSpec, parse_netem_spec
+
+    spec = None
+    if f.default or f.links:
+        spec = NetemSpec.from_toml_dict({"default": f.default, "links": dict(f.links)})
+    if text:
+        extra = parse_netem_spec(text)
+        spec = extra if spec is None else spec.merged(extra)
+    return spec
+
+
+def stale_from_run(run):
+    from agents.neighbours import StalePolicy
+
+    st = run.scenario.file.stale
+    return StalePolicy.from_table(policy=st.policy, timeout=st.timeout, per_agent=dict(st.per_agent))
+
+
+def cmd_sim(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="fleet sim", description="Run a scenario in the single-process engine.")
+    add_run_options(p)
+    p.add_argument("--out", default=None, metavar="DIR", help="write metrics.json, trace.npz and figures here")
+    args = p.parse_args(argv)
+    from fleet.engine import simulate
+    from fleet.metrics import metrics_of, write_trace
+    from fleet.scenario import ScenarioError
+
+    try:
+        run = run_spec_from_args(args)
+        spec = netem_from_args(run, args.netem)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet sim: {exc}", file=sys.stderr)
+        return 2
+    links = None
+    stale = None
+    st = run.scenario.file.stale
+    if spec is not None:
+        from fleet.linkbus import LinkBus
+
+        links = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
+    if spec is not None or st.policy != "hold" or st.per_agent:
+        stale = stale_from_run(run)
+    res = simulate(run, links=links, stale=stale)
+    m = metrics_of(res, run)
+    if args.trace:
+        write_trace(args.trace, t=res.t, eta=res.eta, nu=res.nu, tau=res.tau)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+        write_trace(out / "trace.npz", t=res.t, eta=res.eta, nu=res.nu, tau=res.tau)
+        from fleet.figures import run_figures
+
+        run_figures(res, run, out=out, tag=f"{run.case}_{run.controller}")
+    if not args.json or sys.stdout.isatty():
+        status = "DIVERGED" if m["diverged"] else "ok"
+        ct = m["convergence_time"]
+        print(
+            f"{run.scenario.file.name}: {run.controller} / {run.case} / {run.reference}: {status}; "
+            f"rms |e| {m['rms_consensus_error']:.4g}, shape {m['rms_shape_error']:.4g} m, "
+            f"converged at {'never' if ct is None else f'{ct:.2f} s'}; {m['sim_s']:.1f} s simulated in "
+            f"{m['wall_s']:.2f} s ({m['rtf']:.1f}x real time)",
+            file=sys.stderr if args.json else sys.stdout,
+        )
+    if args.json:
+        if res.links is not None:
+            m = dict(m)
+        print(json.dumps(m))
+    return 0
+
+
+def _module_main(module: str, argv: list[str]) -> int:
+    import importlib
+
+    return int(importlib.import_module(module).main(argv) or 0)
+
+
+COMMANDS = {
+    "sim": lambda a: cmd_sim(a),
+    "paper": lambda a: _module_main("fleet.paper", a),
+    "run": lambda a: _module_main("fleet.launcher", a),
+    "demo": lambda a: _module_main("viewer.demo", a),
+    "viewer": lambda a: _module_main("viewer.app", a),
+    "plant": lambda a: _module_main("plant.node", a),
+    "agent": lambda a: _module_main("agents.node", a),
+    "router": lambda a: _module_main("fleet.router", a),
+    "sweep": lambda a: _module_main("fleet.sweep", a),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__.strip())
+        return 0 if argv else 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd == "netem":
+        if rest and rest[0] in ("set", "show"):
+            return _module_main("netem.control", rest)
+        return _module_main("netem.node", rest)
+    if cmd not in COMMANDS:
+        print(f"fleet: unknown command {cmd!r}\n\n{__doc__.strip()}", file=sys.stderr)
+        return 2
+    return COMMANDS[cmd](rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
