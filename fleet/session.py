@@ -378,15 +378,24 @@ class ManagedSession:
         self.close()
 
 
-# safety net: close any session still open at interpreter exit (atexit runs before finalization,
-# avoiding the exit-time hang of an unclosed router session with a callback subscriber)
+# Safety net for sessions still open when the main thread ends. zenoh-python runs each callback
+# subscriber in a NON-daemon Python thread ("pyo3-closure"), and the interpreter's
+# threading._shutdown joins non-daemon threads BEFORE atexit handlers run: an unclosed session
+# with a callback subscriber therefore hangs the exit forever (measured here). Hooks registered
+# with threading._register_atexit run at the start of threading._shutdown, before that join.
 _open_sessions: weakref.WeakSet[ManagedSession] = weakref.WeakSet()
 
 
-@atexit.register
 def _close_all() -> None:
     for s in list(_open_sessions):
         s.close()
+
+
+try:
+    threading._register_atexit(_close_all)  # type: ignore[attr-defined]
+except (AttributeError, RuntimeError):  # pragma: no cover - other interpreters
+    pass
+atexit.register(_close_all)  # second line of defence (e.g. if the above is unavailable)
 
 
 @contextlib.contextmanager
