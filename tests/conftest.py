@@ -1,0 +1,45 @@
+"""Shared fixtures (keep minimal; others may append)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER_TOML = REPO / "scenarios" / "paper.toml"
+
+_RUNS: dict = {}
+
+
+@pytest.fixture(scope="session")
+def paper_text() -> str:
+    """The text of scenarios/paper.toml."""
+    return PAPER_TOML.read_text()
+
+
+@pytest.fixture(scope="session")
+def paper_scenario():
+    """scenarios/paper.toml, parsed and validated."""
+    from fleet.scenario import load_scenario
+
+    return load_scenario(PAPER_TOML)
+
+
+@pytest.fixture(scope="session")
+def paper_run(paper_scenario):
+    """paper_run(controller, case="nominal", reference=None, t_end=None) -> (RunSpec, SimResult), cached per session.
+
+    Every run records theta; a paper-length run costs ~0.5 s once compiled, so tests share them.
+    """
+    from fleet.engine import simulate
+    from fleet.scenario import configure
+
+    def get(controller: str, case: str = "nominal", reference: str | None = None, t_end: float | None = None):
+        key = (controller, case, reference, t_end)
+        if key not in _RUNS:
+            run = configure(paper_scenario, controller=controller, case=case, reference=reference, t_end=t_end)
+            _RUNS[key] = (run, simulate(run, record_theta=True))
+        return _RUNS[key]
+
+    return get
