@@ -1,0 +1,408 @@
+"""One directed, seeded, time-source-agnostic netem link.
+
+:class:`Link` is the whole impairment pipeline of one directed link ``i->j``. It never reads a
+clock: every call passes the time ``t`` in seconds, from any source, as long as it is one source
+per link (lockstep sim time ``t = k * dt``, or ``time.monotonic()`` in realtime). It is not
+thread-safe: one owner calls it.
+
+What happens to a message sent at ``t`` (all random draws are made here, in ``send``, in this fixed
+order, each kind from its own random stream, so that e.g. changing the duplicate percentage does not
+reshuffle the loss pattern; ``deliver`` draws nothing, so when and how often it is called cannot
+change the schedule):
+
+1. cut: if the spec says ``cut``, the message is dropped (no draws).
+2. duplicate: with probability ``duplicate`` a second copy is made (``Delivery.duplicate`` is true
+   for it). Each copy then goes through steps 3-5 on its own, the original first: its own loss
+   draw, reorder draw and delay draw, like tc's clone that re-enters the qdisc. (tc lets one loss
+   event remove only one of the two copies; here each copy is lost or not independently.)
+3. loss: random / gemodel / state (``netem.models``).
+4. reorder: tc semantics (``netem.models.Reorderer``): a selected message skips the delay and the
+   rate queue and arrives at ``t``, ahead of everything still in flight.
+5. delay: ``t + d`` with d from the delay distribution; then
+   * with ``rate``: tc's rule ``max(t + d, tail) + serialisation`` (``tail`` = the latest scheduled
+     arrival on the link): queueing delay accumulates and order is FIFO, as in tc;
+   * else with ``fifo`` (a project extension): ``max(t + d, tail)``, a real pipe's order: jitter never
+     makes a message overtake an earlier one;
+   * else (the default, as tc): ``t + d``; with jitter, a message may overtake an earlier one.
+     Default chosen to be tc's because the project promises tc semantics and because it keeps the
+     delay distribution exactly the one asked for (FIFO order distorts it upwards when the jitter
+     is large against the send interval).
+
+``deliver(t)`` pops every message with arrival time ``<= t`` in arrival order, ties broken by send
+order (and the original before its duplicate).
+
+Live change (``set_spec``): messages already in flight keep the schedule they were given; the new
+spec applies to messages sent from then on. The random streams continue (they are not reseeded),
+a loss model of the same kind keeps its state (a gemodel link in its bad state stays there), a new
+kind starts in its initial state, correlated streams continue from their last value, the reorder
+count is kept, and the link's tail time is kept (a message sent after a rate change still queues
+behind the backlog). So ``cut`` then lifting the cut (``set_spec(spec.with_cut(False))`` or a
+``clear``) restores delivery for new messages at once.
+
+Statistics (``stats``): counters since creation; delay mean, p50 and p99 (ms) over the last
+``stats_window`` (default 4096) delivered messages (a rolling window, so that they follow a live
+change), of ``t_arrival - t_sent``; ``None`` before the first delivery. A delivery counts as
+``reordered`` when a message sent later was delivered before it (RFC 4737's definition, counted on
+message send order; a duplicate arriving after its original is not counted). Invariant:
+``sent + duplicated == delivered + dropped + in_flight``.
+
+Determinism: ``Link(spec, seed=s)`` with the same sequence of ``send``/``set_spec`` calls gives the
+same delivery schedule bit for bit, whatever the ``deliver`` calls. Use :func:`link_seed` to derive
+one seed per link from a run seed, so that changing one link's seed changes only that link.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .models import (
+    BlockRandom,
+    CorrelatedBernoulli,
+    DelayModel,
+    FourStateMarkov,
+    GilbertElliott,
+    RateLimiter,
+    Reorderer,
+)
+from .spec import GilbertElliottLoss, LinkSpec, RandomLoss, StateLoss
+
+__all__ = ["Delivery", "LinkStats", "Link", "link_seed", "STATS_WINDOW"]
+
+STATS_WINDOW = 4096
+"""Default number of recent deliveries over which the delay statistics are computed."""
+
+
+class Delivery(NamedTuple):
+    """One delivered message."""
+
+    payload: object
+    """What was sent, unchanged (the same object)."""
+    t_sent: float
+    """When it entered the link (s)."""
+    t_arrival: float
+    """Its scheduled arrival time (s), ``<= t`` of the ``deliver`` call that returned it."""
+    duplicate: bool
+    """True for the copy made by ``duplicate``."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkStats:
+    """A snapshot of one link's statistics (see the module docstring for the definitions)."""
+
+    sent: int
+    """Messages passed to ``send``."""
+    delivered: int
+    """Copies returned by ``deliver`` (duplicates included)."""
+    dropped: int
+    """Copies lost (loss model or cut)."""
+    duplicated: int
+    """Duplicate copies made."""
+    reordered: int
+    """Deliveries that came after a later-sent message's delivery."""
+    delay_mean_ms: float | None
+    """Mean of ``t_arrival - t_sent`` (ms) over the recent window; None before any delivery."""
+    delay_p50_ms: float | None
+    """Median delay (ms) over the recent window; None before any delivery."""
+    delay_p99_ms: float | None
+    """99th percentile delay (ms) over the recent window (numpy's linear interpolation)."""
+    ge_state: str | None
+    """Loss-model state: ``good``/``bad`` (gemodel), ``gap_tx``/``burst_tx``/``burst_loss``/``gap_loss``
+    (4-state); None otherwise."""
+
+    def as_dict(self) -> dict[str, object]:
+        """The fields as a plain dict (exactly these keys)."""
+        return {
+            "sent": self.sent,
+            "delivered": self.delivered,
+            "dropped": self.dropped,
+            "duplicated": self.duplicated,
+            "reordered": self.reordered,
+            "delay_mean_ms": self.delay_mean_ms,
+            "delay_p50_ms": self.delay_p50_ms,
+            "delay_p99_ms": self.delay_p99_ms,
+            "ge_state": self.ge_state,
+        }
+
+
+def link_seed(*, run_seed: int, src: int, dst: int) -> int:
+    """The seed of link ``src -> dst`` in a run: independent streams per link, from one run seed.
+
+    Uses numpy's ``SeedSequence(run_seed, spawn_key=(src, dst))``, so each link's seed depends
+    only on the run seed and its own ids.
+
+    Args:
+        run_seed: the run's seed, >= 0.
+        src: sending vessel id (>= 0; the project uses 1-based ids).
+        dst: receiving vessel id (>= 0).
+
+    Returns:
+        A 128-bit non-negative integer for ``Link(..., seed=...)``.
+    """
+    for name, v in (("run_seed", run_seed), ("src", src), ("dst", dst)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f"{name}: expected an integer >= 0, got {v!r}")
+    ss = np.random.SeedSequence(int(run_seed), spawn_key=(int(src), int(dst)))
+    return int.from_bytes(ss.generate_state(4, np.uint32).tobytes(), "little")
+
+
+_STREAMS = ("delay", "loss", "duplicate", "reorder")
+
+
+class Link:
+    """One directed link with tc-netem impairments (see the module docstring).
+
+    Args:
+        spec: the impairment.
+        seed: the link's seed (an integer >= 0, e.g. from :func:`link_seed`).
+        stats_window: number of recent deliveries the delay statistics cover, >= 1.
+    """
+
+    __slots__ = (
+        "_spec",
+        "_heap",
+        "_counter",
+        "_sent",
+        "_delivered",
+        "_dropped",
+        "_duplicated",
+        "_reordered",
+        "_max_seq",
+        "_window",
+        "_tail",
+        "_rand",
+        "_delay",
+        "_const_delay",
+        "_loss",
+        "_loss_fn",
+        "_dup",
+        "_dup_on",
+        "_reorder",
+        "_reorder_on",
+        "_rate",
+        "_fifo",
+        "_cut",
+        "_ideal",
+        "_changed_at",
+    )
+
+    def __init__(self, spec: LinkSpec, *, seed: int, stats_window: int = STATS_WINDOW) -> None:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+        if stats_window < 1:
+            raise ValueError(f"stats_window: expected >= 1, got {stats_window!r}")
+        children = np.random.SeedSequence(int(seed)).spawn(len(_STREAMS))
+        self._rand = {name: BlockRandom(np.random.Generator(np.random.PCG64(c))) for name, c in zip(_STREAMS, children)}
+        self._heap: list[tuple[float, int, int, float, object, bool]] = []
+        self._counter = 0
+        self._sent = self._delivered = self._dropped = self._duplicated = self._reordered = 0
+        self._max_seq = 0
+        self._window: deque[float] = deque(maxlen=int(stats_window))
+        self._tail = -math.inf
+        self._loss: CorrelatedBernoulli | GilbertElliott | FourStateMarkov | None = None
+        self._delay = DelayModel(delay_s=0.0, jitter_s=0.0, rng=self._rand["delay"])
+        self._dup = CorrelatedBernoulli(probability=0.0, rng=self._rand["duplicate"])
+        self._reorder = Reorderer(probability=0.0, rng=self._rand["reorder"])
+        self._changed_at: float | None = None
+        self._apply(spec)
+
+    # ---------------------------------------------------------------- configuration
+
+    def _apply(self, spec: LinkSpec) -> None:
+        if not isinstance(spec, LinkSpec):
+            raise TypeError(f"spec: expected a LinkSpec, got {type(spec).__name__}")
+        self._spec = spec
+        self._delay.set_params(
+            delay_s=spec.delay_s,
+            jitter_s=spec.jitter_s,
+            correlation=spec.delay_correlation,
+            distribution=spec.distribution,
+        )
+        self._const_delay = spec.delay_s if spec.jitter_s == 0.0 else None
+        loss = spec.loss
+        old = self._loss
+        if loss is None:
+            self._loss = None
+        elif isinstance(loss, RandomLoss):
+            if isinstance(old, CorrelatedBernoulli):
+                old.set_params(probability=loss.probability, correlation=loss.correlation)
+            else:
+                self._loss = CorrelatedBernoulli(probability=loss.probability, correlation=loss.correlation, rng=self._rand["loss"])
+        elif isinstance(loss, GilbertElliottLoss):
+            assert loss.r is not None
+            kw = dict(p=loss.p, r=loss.r, one_minus_h=loss.one_minus_h, one_minus_k=loss.one_minus_k)
+            if isinstance(old, GilbertElliott):
+                old.set_params(**kw)
+            else:
+                self._loss = GilbertElliott(**kw, rng=self._rand["loss"])
+        elif isinstance(loss, StateLoss):
+            assert loss.p31 is not None
+            kw = dict(p13=loss.p13, p31=loss.p31, p32=loss.p32, p23=loss.p23, p14=loss.p14)
+            if isinstance(old, FourStateMarkov):
+                old.set_params(**kw)
+            else:
+                self._loss = FourStateMarkov(**kw, rng=self._rand["loss"])
+        lm = self._loss
+        self._loss_fn = None if lm is None else (lm.draw if isinstance(lm, CorrelatedBernoulli) else lm.lost)
+        self._dup.set_params(probability=spec.duplicate_prob, correlation=spec.duplicate_correlation)
+        self._dup_on = spec.duplicate_prob > 0.0
+        self._reorder.set_params(probability=spec.reorder_prob, correlation=spec.reorder_correlation, gap=spec.reorder_gap)
+        self._reorder_on = spec.reorder_prob > 0.0
+        self._rate = (
+            RateLimiter(
+                rate_bit_s=spec.rate_bit_s,
+                packet_overhead=spec.packet_overhead,
+                cell_size=spec.cell_size,
+                cell_overhead=spec.cell_overhead,
+            )
+            if spec.rate_bit_s is not None
+            else None
+        )
+        self._fifo = spec.fifo
+        self._cut = spec.cut
+        self._ideal = spec.is_ideal
+
+    @property
+    def spec(self) -> LinkSpec:
+        """The spec applied to messages sent from now on."""
+        return self._spec
+
+    @property
+    def spec_changed_at(self) -> float | None:
+        """Time (s) of the last ``set_spec``, None if never changed."""
+        return self._changed_at
+
+    def set_spec(self, spec: LinkSpec, *, t: float) -> None:
+        """Change the impairment live (see the module docstring: in-flight messages keep their schedule).
+
+        Args:
+            spec: the new spec.
+            t: the time of the change (s), recorded in ``spec_changed_at``.
+        """
+        if not math.isfinite(t):
+            raise ValueError(f"t: expected a finite time (s), got {t!r}")
+        self._apply(spec)
+        self._changed_at = float(t)
+
+    # ---------------------------------------------------------------- traffic
+
+    def send(self, *, t: float, payload: object, size_bytes: int = 128) -> None:
+        """A message enters the link at time ``t``; all its random draws are made now.
+
+        Args:
+            t: send time (s), finite.
+            payload: any object; delivered as is (not copied).
+            size_bytes: message size (bytes) for the rate limit, >= 0.
+        """
+        if not math.isfinite(t):
+            raise ValueError(f"t: expected a finite time (s), got {t!r}")
+        self._sent += 1
+        seq = self._sent
+        if self._ideal:
+            self._counter += 1
+            heapq.heappush(self._heap, (t, self._counter, seq, t, payload, False))
+            return
+        if self._cut:
+            self._dropped += 1
+            return
+        if size_bytes < 0:
+            raise ValueError(f"size_bytes: expected >= 0, got {size_bytes!r}")
+        if self._dup_on and self._dup.draw():
+            self._duplicated += 1
+            copies: tuple[bool, ...] = (False, True)
+        else:
+            copies = (False,)
+        lost = self._loss_fn
+        for dup in copies:
+            if lost is not None and lost():
+                self._dropped += 1
+                continue
+            if self._reorder_on and self._reorder.immediate():
+                arrival = t
+            else:
+                d = self._const_delay
+                arrival = t + (d if d is not None else self._delay.draw())
+                if self._rate is not None:
+                    arrival = self._rate.schedule(t_ready=arrival, size_bytes=size_bytes, tail=self._tail)
+                elif self._fifo and arrival < self._tail:
+                    arrival = self._tail
+                if arrival > self._tail:
+                    self._tail = arrival
+            self._counter += 1
+            heapq.heappush(self._heap, (arrival, self._counter, seq, t, payload, dup))
+
+    def deliver(self, *, t: float) -> list[Delivery]:
+        """Pop every message whose arrival time is ``<= t``, in arrival order (ties: send order).
+
+        Args:
+            t: the current time (s), finite.
+
+        Returns:
+            The deliveries (possibly none).
+        """
+        if not math.isfinite(t):
+            raise ValueError(f"t: expected a finite time (s), got {t!r}")
+        heap = self._heap
+        if not heap or heap[0][0] > t:
+            return []
+        out: list[Delivery] = []
+        pop = heapq.heappop
+        window = self._window.append
+        max_seq = self._max_seq
+        reordered = 0
+        while heap and heap[0][0] <= t:
+            arrival, _, seq, t_sent, payload, dup = pop(heap)
+            out.append(Delivery(payload, t_sent, arrival, dup))
+            window(arrival - t_sent)
+            if seq < max_seq:
+                reordered += 1
+            else:
+                max_seq = seq
+        self._max_seq = max_seq
+        self._reordered += reordered
+        self._delivered += len(out)
+        return out
+
+    def next_arrival(self) -> float | None:
+        """The earliest scheduled arrival time (s) of a message in flight, None if none."""
+        return self._heap[0][0] if self._heap else None
+
+    @property
+    def in_flight(self) -> int:
+        """Number of copies scheduled but not yet delivered."""
+        return len(self._heap)
+
+    # ---------------------------------------------------------------- statistics
+
+    @property
+    def stats(self) -> LinkStats:
+        """A snapshot of the statistics (costs O(window) for the percentiles)."""
+        if self._window:
+            w = np.fromiter(self._window, dtype=float, count=len(self._window)) * 1e3
+            mean: float | None = float(w.mean())
+            p50, p99 = (float(v) for v in np.percentile(w, [50.0, 99.0]))
+        else:
+            mean = p50 = p99 = None
+        loss = self._loss
+        if isinstance(loss, GilbertElliott):
+            state: str | None = loss.state
+        elif isinstance(loss, FourStateMarkov):
+            state = loss.state_name
+        else:
+            state = None
+        return LinkStats(
+            sent=self._sent,
+            delivered=self._delivered,
+            dropped=self._dropped,
+            duplicated=self._duplicated,
+            reordered=self._reordered,
+            delay_mean_ms=mean,
+            delay_p50_ms=p50,
+            delay_p99_ms=p99,
+            ge_state=state,
+        )
