@@ -33,6 +33,7 @@ import json
 import re
 import socket
 import threading
+import time
 import weakref
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -49,6 +50,9 @@ __all__ = [
     "open_session",
     "ManagedSession",
     "declare_lockstep_publisher",
+    "wait_matching",
+    "alive_tokens",
+    "wait_tokens",
     "free_tcp_port",
     "router_endpoint",
     "is_loopback_endpoint",
@@ -413,13 +417,14 @@ def open_session(config: zenoh.Config) -> Iterator[ManagedSession]:
 
 
 def declare_lockstep_publisher(
-    session: Any, key: str, *, express: bool = True, priority: zenoh.Priority | None = None
+    session: Any, key: str, *, express: bool = False, priority: zenoh.Priority | None = None
 ) -> zenoh.Publisher:
     """A publisher for lockstep traffic: reliable and ``CongestionControl.BLOCK``.
 
     The default (DROP) silently loses messages under bursts and a lockstep barrier then waits
-    forever. ``express`` sends each message at once instead of batching (lower latency for
-    step-by-step traffic).
+    forever. ``express=True`` skips zenoh's batching; on this machine it made no measurable
+    latency difference (benchmarks/bench_zenoh_hops.py, BENCH_EXPRESS=1), and batching helps
+    the bursts of a lockstep step (one bundle per agent), so the zenoh default (False) is kept.
     """
     kw: dict[str, Any] = dict(
         congestion_control=zenoh.CongestionControl.BLOCK,
@@ -429,6 +434,45 @@ def declare_lockstep_publisher(
     if priority is not None:
         kw["priority"] = priority
     return session.declare_publisher(key, **kw)
+
+
+def wait_matching(publisher: Any, timeout: float) -> bool:
+    """Wait until ``publisher`` has at least one matching subscriber (True) or ``timeout`` s pass.
+
+    A sample published before the subscriber is known is lost: gate step 0 on this (or on
+    liveliness tokens, :func:`wait_tokens`).
+    """
+    deadline = time.monotonic() + timeout
+    while not publisher.matching_status.matching:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+def alive_tokens(session: Any, key_expr: str, *, timeout: float = 1.0) -> set[str]:
+    """Keys of the liveliness tokens matching ``key_expr`` alive now (a liveliness query)."""
+    out: set[str] = set()
+    for reply in session.liveliness().get(key_expr, timeout=timeout):
+        ok = reply.ok
+        if ok is not None:
+            out.add(str(ok.key_expr))
+    return out
+
+
+def wait_tokens(session: Any, key_expr: str, expected: set[str] | int, timeout: float) -> set[str]:
+    """Poll liveliness until the tokens matching ``key_expr`` include ``expected`` (a set of
+    keys) or number at least ``expected`` (an int). Returns the tokens seen; raises
+    TimeoutError (with what was seen) after ``timeout`` s.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        seen = alive_tokens(session, key_expr, timeout=max(0.05, min(1.0, deadline - time.monotonic())))
+        if (len(seen) >= expected) if isinstance(expected, int) else set(expected) <= seen:
+            return seen
+        if time.monotonic() >= deadline:
+            raise TimeoutError(f"liveliness {key_expr}: expected {expected!r}, saw {sorted(seen)}")
+        time.sleep(0.005)
 
 
 def free_tcp_port() -> int:

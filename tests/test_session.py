@@ -30,6 +30,9 @@ from fleet.session import (
     is_loopback_endpoint,
     make_config,
     open_session,
+    wait_matching,
+    wait_tokens,
+    alive_tokens,
 )
 
 PY = sys.executable
@@ -476,3 +479,23 @@ def test_peer_to_peer_without_router():
             pub.put(bytes([i]))
         wait_until(lambda: inbox.received == 20, 5, "20 samples")
         assert [p for _, p in inbox.drain()] == [bytes([i]) for i in range(20)]
+
+
+def test_wait_helpers(router):
+    _, ep = router
+    run = "test"
+    with client(ep) as a, client(ep) as b:
+        assert wait_tokens(a, keys.all_liveliness(run=run), {keys.liveliness(run=run, role="router", ident=0)}, 5)
+        pub = declare_lockstep_publisher(a, keys.clock(run=run))
+        assert not wait_matching(pub, 0.05)  # nobody listens yet
+        b.declare_subscriber(keys.clock(run=run), lambda sample: None)
+        assert wait_matching(pub, 5)
+        tok = b.liveliness().declare_token(keys.liveliness(run=run, role="agent", ident=7))
+        seen = wait_tokens(a, keys.all_liveliness(run=run), 2, 5)
+        assert keys.liveliness(run=run, role="agent", ident=7) in seen
+        tok.undeclare()
+        deadline = time.monotonic() + 5
+        while keys.liveliness(run=run, role="agent", ident=7) in alive_tokens(a, keys.all_liveliness(run=run)):
+            assert time.monotonic() < deadline
+        with pytest.raises(TimeoutError):
+            wait_tokens(a, keys.all_liveliness(run=run, role="plant"), 1, 0.1)
