@@ -114,6 +114,8 @@ class VesselState(Msg, frozen=True, kw_only=True):
     eta_meas: Vec6
     nu_meas: Vec6
     paused: bool = False
+    wall: Finite = 0.0
+    """the plant's wall clock (time.time(), s) at publication: for latency figures on one host"""
 
 
 class Pose(Msg, frozen=True, kw_only=True):
@@ -147,6 +149,8 @@ class Control(Msg, frozen=True, kw_only=True):
     t: Finite
     tau: Vec6
     formation_version: NonNegInt = 0
+    v_hat: Vec6 | None = None
+    """the agent's observer state (for the run's recorded metrics)"""
 
 
 class Telemetry(Msg, frozen=True, kw_only=True):
@@ -230,6 +234,8 @@ class LinkStatsMsg(Msg, frozen=True, kw_only=True):
     step: Step
     t: Finite
     links: dict[LinkName, LinkStat] = {}
+    spec: str = ""
+    """the fleet's current netem spec as clauses ("*: delay 10ms; 2->3: cut")"""
 
 
 COMMAND_NAMES = ("pause", "resume", "reset", "set_disturbance", "set_noise", "stop")

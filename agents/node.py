@@ -1,0 +1,247 @@
+"""The agent node (`fleet agent --id I`): one vessel's controller in its own process.
+
+A thin adapter around agents.controllers.controller_step (called with n = 1, the same compiled code
+the single-process engine runs for all vessels) and agents.neighbours.NeighbourTable.
+lockstep: VesselState k -> publish Pose k (tx) -> PoseBundle k (rx, possibly empty) -> Control k.
+realtime: a periodic loop at the control rate on the newest state; it measures its period jitter
+(lateness of each tick) and the state-to-tau latency (plant publication to tau publication, same
+host clock) and reports p99 / p50 in its telemetry.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+
+import numpy as np
+
+from agents.controllers import THETA, VARTHETA, VHAT, controller_step
+from agents.neighbours import NeighbourTable
+from fleet import keys, wire
+from fleet.cli import run_spec_from_args, stale_from_run
+from fleet.engine import reference_all
+from fleet.nodeutil import StopFlag, node_parser, wait_matching
+from fleet.reference import pack
+from fleet.scenario import ScenarioError
+from fleet.session import config_from_args, declare_lockstep_publisher, open_session
+
+
+class AgentNode:
+    def __init__(self, session, run, args, stop: StopFlag) -> None:
+        self.s, self.run, self.args, self.stop = session, run, args, stop
+        self.rid, self.mode = args.run, args.time_mode
+        n = run.n
+        self.n = n
+        self.me = args.id - 1
+        i = self.me
+        sc = run.scenario
+        self.state = run.state0[i : i + 1].copy()
+        self.gains = run.gains[i : i + 1].copy()
+        self.table = NeighbourTable(n=n, me=i)
+        self.base_w = sc.adjacency[i].copy()
+        self.delta = sc.delta[i : i + 1].copy()
+        self.offsets = run.offsets[i : i + 1].copy()
+        self.b = sc.b[i : i + 1].astype(float)
+        self.policy = stale_from_run(run).for_agent(i)
+        self.traj = pack(sc.trajectory)
+        self.formation_version = 0
+        self.state_in = wire.FifoInbox() if self.mode == "lockstep" else wire.LatestInbox()
+        self.rx_in = wire.FifoInbox()
+        self.form_in = wire.LatestInbox()
+        self.state_dec = wire.Decoder(wire.VesselState)
+        self.rx_dec = wire.Decoder(wire.PoseBundle)
+        self.form_dec = wire.Decoder(wire.Formation)
+        me1 = i + 1
+        self.state_key = keys.plant_state(run=self.rid, vessel=me1)
+        session.declare_subscriber(self.state_key, self.state_in)
+        session.declare_subscriber(keys.pose_rx(run=self.rid, vessel=me1), self.rx_in)
+        session.declare_subscriber(keys.formation(run=self.rid), self.form_in)
+        self.tx_pub = declare_lockstep_publisher(session, keys.pose_tx(run=self.rid, vessel=me1))
+        self.tau_pub = declare_lockstep_publisher(session, keys.control(run=self.rid, vessel=me1))
+        self.tel_pub = session.declare_publisher(keys.telemetry(run=self.rid, vessel=me1))
+        self.lateness = deque(maxlen=20000)
+        self.latency = deque(maxlen=20000)
+        self.missed = 0
+        self.ticks = 0
+        self.last_tel = 0.0
+
+    @property
+    def dropped(self) -> int:
+        return self.state_dec.dropped + self.rx_dec.dropped + self.form_dec.dropped
+
+    # ---- formation -----------------------------------------------------------------------------
+    def _formation(self) -> None:
+        payload = self.form_in.get(keys.formation(run=self.rid))
+        if payload is None:
+            return
+        f = self.form_dec.decode(payload)
+        if f is None or f.version <= self.formation_version:
+            return
+        me1 = self.me + 1
+        delta = self.delta.copy()
+        for i, j, d in f.edges:
+            if not (1 <= i <= self.n and 1 <= j <= self.n):
+                continue
+            if i == me1:
+                delta[0, j - 1] = d
+            elif j == me1:
+                delta[0, i - 1] = -np.asarray(d)
+        offsets = np.zeros((1, 6))
+        if f.reference == "slots":
+            for i, h in f.offsets:
+                if i == me1:
+                    offsets[0] = h
+        self.delta, self.offsets = delta, offsets
+        self.formation_version = f.version
+
+    # ---- one control sample ----------------------------------------------------------------------
+    def _bundle(self, bundle: wire.PoseBundle) -> None:
+        for p in bundle.poses:
+            if 1 <= p.src <= self.n and p.src - 1 != self.me:
+                self.table.update(src=p.src - 1, t_sent=p.t, eta=np.asarray(p.eta), nu=np.asarray(p.nu))
+
+    def _control(self, st: wire.VesselState) -> None:
+        t = st.t
+        eta = np.asarray(st.eta_meas)[None]
+        nu = np.asarray(st.nu_meas)[None]
+        ref = reference_all(self.traj, self.offsets, t)
+        ke, kn, w = self.table.view(t=t, base_weights=self.base_w, policy=self.policy)
+        self.state, tau, diag = controller_step(
+            self.state, self.gains, eta, nu, ke[None], kn[None], w[None], self.delta, self.b, ref, self.run.h
+        )
+        v_hat = self.state[0, VHAT]
+        self.tau_pub.put(wire.encode(wire.Control(
+            vessel=self.me + 1, step=st.step, t=t, tau=wire.vec(tau[0]), formation_version=self.formation_version,
+            v_hat=wire.vec(v_hat),
+        )))
+        if st.wall > 0:
+            self.latency.append(time.time() - st.wall)
+        self._telemetry(st, tau[0], diag[0], w)
+
+    def _telemetry(self, st, tau, diag, w) -> None:
+        if self.mode == "lockstep":
+            every = max(1, int(round(self.run.control_hz / max(self.args.telemetry_hz, 1e-9))))
+            if st.step % every:
+                return
+        else:
+            now = time.monotonic()
+            if now - self.last_tel < 1.0 / self.args.telemetry_hz:
+                return
+            self.last_tel = now
+        ages = self.table.ages(t=st.t)
+        nbrs = np.nonzero(self.base_w > 0)[0]
+        msg = wire.Telemetry(
+            vessel=self.me + 1, step=st.step, t=st.t, e=wire.vec(diag[0:6]), z=wire.vec(diag[6:12]),
+            v_tilde=wire.vec(self.state[0, VHAT] - np.asarray(st.nu_meas)), theta=wire.vec(self.state[0, THETA]),
+            vartheta=wire.vec(self.state[0, VARTHETA]), tau=wire.vec(tau), formation_version=self.formation_version,
+            neighbour_ages={int(j) + 1: float(max(0.0, ages[j])) for j in nbrs if np.isfinite(ages[j])},
+            active=tuple(int(j) + 1 for j in np.nonzero(w > 0)[0]), controller=self.run.controller,
+            period_jitter_ms=float(np.percentile(self.lateness, 99) * 1e3) if self.lateness else None,
+            state_to_tau_ms=float(np.percentile(self.latency, 50) * 1e3) if self.latency else None,
+            dropped=self.dropped,
+        )
+        self.tel_pub.put(wire.encode(msg))
+
+    # ---- loops -----------------------------------------------------------------------------------
+    def start(self) -> bool:
+        ok = wait_matching([self.tx_pub, self.tau_pub], timeout=self.args.start_timeout, stop=self.stop)
+        self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="agent", ident=self.me + 1))
+        return ok
+
+    def _next_state(self, step: int) -> wire.VesselState | None:
+        while not self.stop:
+            item = self.state_in.get(timeout=0.05)
+            if item is None:
+                continue
+            st = self.state_dec.decode(item[1])
+            if st is None or st.vessel != self.me + 1 or st.step < step:
+                continue
+            return st
+        return None
+
+    def _next_bundle(self, step: int) -> wire.PoseBundle | None:
+        while not self.stop:
+            item = self.rx_in.get(timeout=0.05)
+            if item is None:
+                continue
+            b = self.rx_dec.decode(item[1])
+            if b is None or b.dst != self.me + 1:
+                continue
+            if b.step >= step:
+                return b
+        return None
+
+    def run_lockstep(self) -> int:
+        k = 0
+        while not self.stop:
+            st = self._next_state(k)
+            if st is None:
+                break
+            k = st.step
+            self.tx_pub.put(wire.encode(wire.Pose(
+                src=self.me + 1, step=k, t=st.t, seq=k, eta=st.eta_meas, nu=st.nu_meas)))
+            b = self._next_bundle(k)
+            if b is None:
+                break
+            self._bundle(b)
+            self._formation()
+            self._control(st)
+            k += 1
+        return 0
+
+    def run_realtime(self) -> int:
+        h = self.run.h
+        nxt = time.perf_counter()
+        last_step = -1
+        while not self.stop:
+            nxt += h
+            left = nxt - time.perf_counter()
+            if left > 0:
+                self.stop.wait(left)
+            late = time.perf_counter() - nxt
+            self.ticks += 1
+            if late > h:
+                self.missed += int(late // h)
+                nxt = time.perf_counter()
+            self.lateness.append(max(0.0, late))
+            payload = self.state_in.get(self.state_key)
+            for _, p in self.rx_in.drain():
+                b = self.rx_dec.decode(p)
+                if b is not None and b.dst == self.me + 1:
+                    self._bundle(b)
+            if payload is None:
+                continue
+            st = self.state_dec.decode(payload)
+            if st is None or st.step <= last_step:
+                continue
+            last_step = st.step
+            self.tx_pub.put(wire.encode(wire.Pose(
+                src=self.me + 1, step=st.step, t=st.t, seq=st.step, eta=st.eta_meas, nu=st.nu_meas)))
+            self._formation()
+            self._control(st)
+        return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = node_parser("fleet agent", "One vessel's controller (estimator + consensus backstepping + shunting).")
+    p.add_argument("--id", type=int, required=True, help="vessel id, 1-based")
+    args = p.parse_args(argv)
+    stop = StopFlag()
+    try:
+        run = run_spec_from_args(args)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet agent: {exc}", file=sys.stderr)
+        return 2
+    if not 1 <= args.id <= run.n:
+        print(f"fleet agent: --id must be in 1..{run.n}", file=sys.stderr)
+        return 2
+    with open_session(config_from_args(args)) as s:
+        node = AgentNode(s, run, args, stop)
+        if not node.start():
+            print("fleet agent: plant/netem subscribers not found", file=sys.stderr)
+        return node.run_lockstep() if node.mode == "lockstep" else node.run_realtime()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

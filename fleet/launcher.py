@@ -1,0 +1,289 @@
+"""`fleet run`: the multi-process emulator on one machine.
+
+Starts a router (tcp/127.0.0.1:PORT), the netem node, one agent process per vessel and the plant,
+each a fresh interpreter; supervises them; shows a status line on a terminal; stops everything on
+Ctrl-C / SIGTERM / the end of the run (SIGTERM, then SIGKILL after a grace period: no orphans);
+exits non-zero with a clear message if a node fails to start or dies (an agent's death is an
+experiment, not a failure: the run goes on and --json reports it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fleet.cli import add_run_options, run_spec_from_args
+from fleet.scenario import ScenarioError
+from fleet.session import free_tcp_port
+
+GRACE_S = 3.0
+
+
+class Child:
+    def __init__(self, name: str, argv: list[str], logdir: Path) -> None:
+        self.name = name
+        self.log_path = logdir / f"{name}.log"
+        self.log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name == "router" else self.log,
+                                     stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+def _stop_all(children: list[Child]) -> None:
+    for c in children:
+        if c.proc.poll() is None:
+            try:
+                c.proc.send_signal(signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + GRACE_S
+    for c in children:
+        left = max(0.0, deadline - time.monotonic())
+        try:
+            c.proc.wait(timeout=left)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(c.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            c.proc.wait()
+        c.log.close()
+
+
+class Monitor:
+    """The launcher's own zenoh client: clock, link stats and telemetry for the status line."""
+
+    def __init__(self, endpoint: str, run: str) -> None:
+        from fleet import keys, wire
+        from fleet.session import make_config, open_session
+
+        self.wire = wire
+        self._cm = open_session(make_config(mode="client", connect=[endpoint]))
+        self.s = self._cm.__enter__()
+        self.clock = wire.LatestInbox()
+        self.stats = wire.LatestInbox()
+        self.tel = wire.LatestInbox()
+        self.s.declare_subscriber(keys.clock(run=run), self.clock)
+        self.s.declare_subscriber(keys.link_stats(run=run), self.stats)
+        self.s.declare_subscriber(keys.all_vessels(run=run, leaf="telemetry"), self.tel)
+        self.last_clock = None
+        self.last_stats = None
+        self.telemetry: dict[int, object] = {}
+        self.dec_clock = wire.Decoder(wire.Clock)
+        self.dec_stats = wire.Decoder(wire.LinkStatsMsg)
+        self.dec_tel = wire.Decoder(wire.Telemetry)
+        from fleet.nodeutil import LiveSet
+
+        self.live = LiveSet(self.s, run=run)
+
+    def poll(self) -> None:
+        for _, p in self.clock.take().items():
+            m = self.dec_clock.decode(p)
+            if m is not None:
+                self.last_clock = m
+        for _, p in self.stats.take().items():
+            m = self.dec_stats.decode(p)
+            if m is not None:
+                self.last_stats = m
+        for _, p in self.tel.take().items():
+            m = self.dec_tel.decode(p)
+            if m is not None:
+                self.telemetry[m.vessel] = m
+
+    def close(self) -> None:
+        self._cm.__exit__(None, None, None)
+
+
+def _status(mon: Monitor, t_start: float) -> str:
+    c = mon.last_clock
+    if c is None:
+        return "starting..."
+    wall = time.monotonic() - t_start
+    e = np.sqrt(sum(float(np.sum(np.square(m.e))) for m in mon.telemetry.values())) if mon.telemetry else float("nan")
+    links = ""
+    if mon.last_stats is not None and mon.last_stats.links:
+        sent = sum(s.sent for s in mon.last_stats.links.values())
+        drop = sum(s.dropped for s in mon.last_stats.links.values())
+        links = f" links {len(mon.last_stats.links)} sent {sent} dropped {drop}"
+    return f"t {c.t:7.2f} s  rtf {c.t / wall:5.1f}x  |e| {e:9.4f}{links}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="fleet run", description="Run the fleet as separate processes over Zenoh.")
+    add_run_options(p)
+    p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"))
+    p.add_argument("--run", default=None, help="run id (default: run-<pid>)")
+    p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--forever", action="store_true", help="realtime: run until stopped")
+    p.add_argument("--telemetry-hz", type=float, default=20.0)
+    p.add_argument("--start-timeout", type=float, default=120.0)
+    args = p.parse_args(argv)
+    try:
+        run = run_spec_from_args(args)
+        from fleet.cli import netem_from_args
+
+        netem_from_args(run, args.netem)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet run: {exc}", file=sys.stderr)
+        return 2
+    rid = args.run or f"run-{os.getpid()}"
+    port = args.port or free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    logdir = Path(tempfile.mkdtemp(prefix=f"fleet-{rid}-"))
+    result = logdir / "result.npz"
+    py = [sys.executable, "-m", "fleet.cli"]
+    common = [args.scenario, "--controller", args.controller, "--case", args.case, "--run", rid,
+              "--mode", args.mode, "--connect", endpoint, "--telemetry-hz", str(args.telemetry_hz),
+              "--start-timeout", str(args.start_timeout)]
+    for flag, val in (("--reference", args.reference), ("--t-end", args.t_end), ("--control-rate", args.control_rate),
+                      ("--seed", args.seed), ("--netem", args.netem)):
+        if val is not None:
+            common += [flag, str(val)]
+    if args.forever:
+        common.append("--forever")
+    children: list[Child] = []
+    stop = threading.Event()
+
+    def _on_signal(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    mon = None
+    code = 0
+    tty = sys.stderr.isatty()
+    t_start = time.monotonic()
+    try:
+        router = Child("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid], logdir)
+        children.append(router)
+        line = router.proc.stdout.readline().decode(errors="replace")
+        if "router listening" not in line:
+            print(f"fleet run: the router did not start:\n{router.tail()}", file=sys.stderr)
+            return 1
+        mon = Monitor(endpoint, rid)
+        children.append(Child("netem", py + ["netem"] + common, logdir))
+        for i in range(run.n):
+            children.append(Child(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common, logdir))
+        plant = Child("plant", py + ["plant"] + common + ["--result", str(result)], logdir)
+        children.append(plant)
+        need = {("agent", str(i + 1)) for i in range(run.n)} | {("netem", "0"), ("plant", "0")}
+        deadline = time.monotonic() + args.start_timeout
+        ready = False
+        last = 0.0
+        while not stop.is_set():
+            for c in children:
+                if c.proc.poll() is not None and (c is not plant or not ready):
+                    if c.name.startswith("agent") and ready:
+                        continue
+                    if c is plant and c.proc.returncode == 0 and ready:
+                        break
+                    print(f"fleet run: node {c.name} exited with code {c.proc.returncode}:\n{c.tail()}",
+                          file=sys.stderr)
+                    return 1
+            if plant.proc.poll() is not None:
+                break
+            if not ready and need <= mon.live.snapshot():
+                ready = True
+                t_start = time.monotonic()
+                print(f"fleet ready run={rid} router={endpoint}", flush=True)
+            if not ready and time.monotonic() > deadline:
+                print(f"fleet run: nodes not live after {args.start_timeout:.0f} s: "
+                      f"{sorted(need - mon.live.snapshot())}", file=sys.stderr)
+                return 1
+            mon.poll()
+            if tty and time.monotonic() - last > 0.25:
+                last = time.monotonic()
+                sys.stderr.write("\r" + _status(mon, t_start).ljust(100))
+                sys.stderr.flush()
+            stop.wait(0.05)
+        if tty:
+            sys.stderr.write("\n")
+        if stop.is_set():
+            print("fleet run: stopped", file=sys.stderr)
+            code = 130
+            if plant.proc.poll() is None:
+                plant.proc.send_signal(signal.SIGTERM)
+                try:
+                    plant.proc.wait(timeout=GRACE_S)
+                except subprocess.TimeoutExpired:
+                    pass
+        elif plant.proc.returncode != 0:
+            print(f"fleet run: the plant exited with code {plant.proc.returncode}:\n{plant.tail()}", file=sys.stderr)
+            return 1
+        # let the netem node's final statistics arrive
+        t_wait = time.monotonic() + 1.0
+        while time.monotonic() < t_wait:
+            mon.poll()
+            st = mon.last_stats
+            if st is not None and st.step >= run.steps:
+                break
+            time.sleep(0.02)
+        mon.poll()
+        if result.exists():
+            report = _report(run, result, mon, children, args.mode)
+            if args.trace:
+                from fleet.metrics import write_trace
+
+                with np.load(result) as r:
+                    write_trace(args.trace, t=r["t"], eta=r["eta"], nu=r["nu"], tau=r["tau"])
+            summary = (f"{run.scenario.file.name}: {args.mode} {run.controller}/{run.case}: "
+                       f"{'DIVERGED' if report['diverged'] else 'ok'}, rms |e| {report['rms_consensus_error']}, "
+                       f"{report['sim_s']:.1f} s simulated in {report['wall_s']:.2f} s, {report['processes']} processes")
+            print(summary, file=sys.stderr if args.json else sys.stdout)
+            if args.json:
+                print(json.dumps(report))
+        return code
+    finally:
+        if mon is not None:
+            mon.close()
+        _stop_all(children)
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -> dict:
+    from fleet.metrics import compute_metrics
+
+    sc = run.scenario
+    with np.load(result) as r:
+        t, eta, nu, tau, vhat, etad = (r[k] for k in ("t", "eta", "nu", "tau", "v_hat", "eta_d"))
+        diverged = bool(r["diverged"])
+        wall = float(r["wall_s"])
+        dead = [int(x) for x in r["dead"]]
+    vh = np.where(np.isfinite(vhat), vhat, nu)  # a dead agent reports no v_hat
+    m = compute_metrics(t=t, eta=eta, eta_d=etad, nu=nu, v_hat=vh, tau=tau, delta=sc.delta, adjacency=sc.adjacency,
+                        b=sc.b, edges=sc.edges, h=run.h, diverged=diverged, wall_s=wall)
+    m["mode"] = mode
+    m["processes"] = len(children)
+    links = {}
+    if mon.last_stats is not None:
+        for name, s in mon.last_stats.links.items():
+            links[name] = {"sent": s.sent, "delivered": s.delivered, "dropped": s.dropped,
+                           "mean_delay_ms": s.delay_mean_ms}
+    m["links"] = links
+    m["dead_agents"] = dead
+    m["dropped_messages"] = int(sum(getattr(tm, "dropped", 0) for tm in mon.telemetry.values()))
+    if mode == "realtime":
+        jit = [tm.period_jitter_ms for tm in mon.telemetry.values() if tm.period_jitter_ms is not None]
+        lat = [tm.state_to_tau_ms for tm in mon.telemetry.values() if tm.state_to_tau_ms is not None]
+        m["period_jitter_p99_ms"] = float(max(jit)) if jit else None
+        m["state_to_tau_p50_ms"] = float(np.median(lat)) if lat else None
+    return m
+
+
+if __name__ == "__main__":
+    sys.exit(main())

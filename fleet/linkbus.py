@@ -1,0 +1,117 @@
+"""The fleet's links: one seeded `netem.link.Link` per directed graph edge, in sim or wall time.
+
+Used by the single-process engine (sim time) and the netem node (sim time in lockstep, wall time in
+realtime), so both carry poses through the same link model. Vessel indices are 0-based here and
+1-based in specs and messages ("i->j").
+
+Live updates (`apply_update`): a text of tc-netem clauses; a clause `i->j: words` replaces that link's
+spec, a clause `*: words` (or words with no selector) sets the default for every link AND clears the
+per-link overrides (so "all links" means all of them). Messages already in flight keep their schedule.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from netem.link import Link, link_seed
+from netem.spec import NetemSpec, parse_netem_spec
+
+
+@dataclass(frozen=True)
+class Delivered:
+    """A pose as it reaches its receiver (sim or wall seconds)."""
+
+    src: int
+    t_sent: float
+    t_arrival: float
+    payload: Any
+    duplicate: bool
+
+    @property
+    def eta(self) -> np.ndarray:
+        return self.payload[0]
+
+    @property
+    def nu(self) -> np.ndarray:
+        return self.payload[1]
+
+
+def merge_update(base: NetemSpec, text: str) -> NetemSpec:
+    """`base` with the clauses of `text` applied (see the module docstring). Raises SpecError."""
+    upd = parse_netem_spec(text)
+    has_default = any(
+        c.strip() and (":" not in c or c.partition(":")[0].strip() == "*") for c in re.split(r"[;\n]", text)
+    )
+    if has_default:
+        return NetemSpec(default=upd.default, links=dict(upd.links))
+    links = dict(base.links)
+    links.update(upd.links)
+    return NetemSpec(default=base.default, links=links)
+
+
+class LinkBus:
+    """Directed links j -> i for every graph edge (a_ij > 0), each seeded from (seed, j, i)."""
+
+    def __init__(self, *, spec: NetemSpec | None, n: int, adjacency: np.ndarray, seed: int) -> None:
+        self.n = n
+        self.spec = spec if spec is not None else NetemSpec()
+        self.spec.check_vessels(n_vessels=n)
+        self.seed = int(seed)
+        adj = np.asarray(adjacency)
+        #: senders of each receiver, in index order
+        self.sources = [[j for j in range(n) if adj[i, j] > 0 or adj[j, i] > 0] for i in range(n)]
+        #: receivers of each sender
+        self.targets = [[i for i in range(n) if j in self.sources[i]] for j in range(n)]
+        self.links: dict[tuple[int, int], Link] = {}
+        for i in range(n):
+            for j in self.sources[i]:
+                self.links[(j, i)] = Link(
+                    self.spec.for_link(src=j + 1, dst=i + 1), seed=link_seed(run_seed=self.seed, src=j + 1, dst=i + 1)
+                )
+
+    def publish(self, *, src: int, t: float, payload: Any = None, eta=None, nu=None, step: int = 0,
+                size_bytes: int = 128) -> None:
+        """Vessel `src` sends one pose at time t (s) to every neighbour (payload, or (eta, nu) copies)."""
+        if payload is None:
+            payload = (np.array(eta, dtype=float), np.array(nu, dtype=float))
+        for i in self.targets[src]:
+            self.links[(src, i)].send(t=t, payload=payload, size_bytes=size_bytes)
+
+    def deliver(self, *, dst: int, t: float) -> list[Delivered]:
+        """Everything that reached `dst` by time t (s), by sender index then arrival order."""
+        out: list[Delivered] = []
+        for j in self.sources[dst]:
+            for d in self.links[(j, dst)].deliver(t=t):
+                out.append(Delivered(src=j, t_sent=d.t_sent, t_arrival=d.t_arrival, payload=d.payload,
+                                     duplicate=d.duplicate))
+        return out
+
+    def next_arrival(self) -> float | None:
+        """Earliest pending arrival time over all links (s), None if nothing is in flight."""
+        times = [a for a in (lk.next_arrival() for lk in self.links.values()) if a is not None]
+        return min(times) if times else None
+
+    def set_spec(self, spec: NetemSpec, *, t: float) -> None:
+        """Replace the whole fleet spec at time t (links keep their RNG streams and queues)."""
+        spec.check_vessels(n_vessels=self.n)
+        self.spec = spec
+        for (j, i), lk in self.links.items():
+            new = spec.for_link(src=j + 1, dst=i + 1)
+            if new != lk.spec:
+                lk.set_spec(new, t=t)
+
+    def apply_update(self, text: str, *, t: float) -> NetemSpec:
+        """Apply a live update (module docstring); returns the new fleet spec. Raises SpecError
+        (nothing changes) on a bad spec."""
+        new = merge_update(self.spec, text)
+        new.check_vessels(n_vessels=self.n)
+        self.set_spec(new, t=t)
+        return new
+
+    def stats(self) -> dict[str, dict]:
+        """Per directed link "i->j" (1-based): the link's statistics as a dict."""
+        return {f"{j + 1}->{i + 1}": lk.stats.as_dict() for (j, i), lk in sorted(self.links.items())}

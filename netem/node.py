@@ -1,0 +1,167 @@
+"""The netem node (`fleet netem`): carries poses between agents through the fleet's link model.
+
+lockstep: once it holds every live agent's Pose for step k, it feeds them to the links at t_k and
+delivers to each live agent one PoseBundle of what has arrived by t_k (possibly empty: a barrier).
+A NetemConfig takes effect at its apply_at_step (or the next step it processes) and is acknowledged
+with the step it applied at. realtime: poses enter the links at wall time and are forwarded as soon
+as they arrive; a config applies at once. Per-link statistics are published ~5 times a second.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from fleet import keys, wire
+from fleet.cli import netem_from_args, run_spec_from_args
+from fleet.linkbus import LinkBus
+from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
+from fleet.scenario import ScenarioError
+from fleet.session import config_from_args, declare_lockstep_publisher, open_session
+from netem.spec import SpecError, format_link_spec
+
+STATS_PERIOD_S = 0.2
+
+
+def spec_text(spec) -> str:
+    """The fleet spec as clauses: "*: ...; i->j: ..."."""
+    parts = [f"*: {format_link_spec(spec.default)}"]
+    parts += [f"{i}->{j}: {format_link_spec(s)}" for (i, j), s in spec.links.items()]
+    return "; ".join(parts)
+
+
+class NetemNode:
+    def __init__(self, session, run, args, stop: StopFlag, spec) -> None:
+        self.s, self.run, self.args, self.stop = session, run, args, stop
+        self.rid, self.mode = args.run, args.time_mode
+        self.n = run.n
+        self.bus = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
+        self.tx_in = wire.FifoInbox()
+        self.cfg_in = wire.FifoInbox()
+        self.tx_dec = wire.Decoder(wire.Pose)
+        self.cfg_dec = wire.Decoder(wire.NetemConfig)
+        session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="tx"), self.tx_in)
+        session.declare_subscriber(keys.netem_config(run=self.rid), self.cfg_in)
+        self.live = LiveSet(session, run=self.rid)
+        self.rx_pubs = [declare_lockstep_publisher(session, keys.pose_rx(run=self.rid, vessel=i + 1)) for i in range(self.n)]
+        self.stats_pub = session.declare_publisher(keys.link_stats(run=self.rid))
+        self.ack_pub = session.declare_publisher(keys.netem_ack(run=self.rid))
+        self.pending_cfg: list[wire.NetemConfig] = []
+        self.last_stats = 0.0
+        self.k = 0
+        self.t = 0.0
+
+    def _configs(self, *, step: int | None, t: float) -> None:
+        for _, payload in self.cfg_in.drain():
+            c = self.cfg_dec.decode(payload)
+            if c is not None:
+                self.pending_cfg.append(c)
+        keep = []
+        for c in self.pending_cfg:
+            if step is not None and c.apply_at_step is not None and c.apply_at_step > step:
+                keep.append(c)
+                continue
+            try:
+                self.bus.apply_update(c.spec, t=t)
+                ack = wire.NetemAck(version=c.version, ok=True, applied_at_step=step, step=step or 0, t=t)
+            except (SpecError, ValueError) as exc:
+                ack = wire.NetemAck(version=c.version, ok=False, error=str(exc), step=step or 0, t=t)
+            self.ack_pub.put(wire.encode(ack))
+        self.pending_cfg = keep
+
+    def _stats(self, *, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self.last_stats < STATS_PERIOD_S:
+            return
+        self.last_stats = now
+        links = {name: wire.LinkStat(**st) for name, st in self.bus.stats().items()}
+        self.stats_pub.put(wire.encode(wire.LinkStatsMsg(
+            step=self.k, t=max(0.0, self.t), links=links, spec=spec_text(self.bus.spec))))
+
+    def start(self) -> bool:
+        ok = wait_matching(self.rx_pubs, timeout=self.args.start_timeout, stop=self.stop)
+        self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="netem", ident=0))
+        return ok
+
+    def _bundle(self, dst: int, step: int, t: float) -> None:
+        poses = tuple(d.payload[2] for d in self.bus.deliver(dst=dst, t=t))
+        self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses)))
+
+    def run_lockstep(self) -> int:
+        h = self.run.h
+        held: dict[int, dict[int, wire.Pose]] = {}
+        while not self.stop:
+            item = self.tx_in.get(timeout=0.05)
+            items = ([item] if item is not None else []) + self.tx_in.drain()
+            for _, payload in items:
+                p = self.tx_dec.decode(payload)
+                if p is not None and 1 <= p.src <= self.n and p.step >= self.k:
+                    held.setdefault(p.step, {})[p.src - 1] = p
+            while not self.stop:
+                live = {a - 1 for a in self.live.agents()}
+                got = held.get(self.k, {})
+                if not live or not live <= set(got):
+                    break
+                t = self.k * h
+                self.t = t
+                self._configs(step=self.k, t=t)
+                for src in sorted(got):
+                    p = got[src]
+                    self.bus.publish(src=src, t=p.t, payload=(np.asarray(p.eta), np.asarray(p.nu), p))
+                for dst in sorted(live):
+                    self._bundle(dst, self.k, t)
+                del held[self.k]
+                self.k += 1
+                if self.k == self.run.steps:
+                    self._stats(force=True)
+            self._stats()
+        self._stats(force=True)
+        return 0
+
+    def run_realtime(self) -> int:
+        t0 = time.monotonic()
+        while not self.stop:
+            nxt = self.bus.next_arrival()
+            now = time.monotonic() - t0
+            timeout = 0.01 if nxt is None else min(0.01, max(0.0, nxt - now))
+            item = self.tx_in.get(timeout=timeout)
+            items = ([item] if item is not None else []) + self.tx_in.drain()
+            now = time.monotonic() - t0
+            self.t = now
+            for _, payload in items:
+                p = self.tx_dec.decode(payload)
+                if p is not None and 1 <= p.src <= self.n:
+                    self.k = max(self.k, p.step)
+                    self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
+            self._configs(step=None, t=now)
+            for dst in range(self.n):
+                ds = self.bus.deliver(dst=dst, t=now)
+                if ds:
+                    poses = tuple(d.payload[2] for d in ds)
+                    self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(
+                        dst=dst + 1, step=max(p.step for p in poses), t=max(p.t for p in poses), poses=poses)))
+            self._stats()
+        self._stats(force=True)
+        return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = node_parser("fleet netem", "The netem node: per-link delay, jitter, loss, ... between agents.")
+    args = p.parse_args(argv)
+    stop = StopFlag()
+    try:
+        run = run_spec_from_args(args)
+        spec = netem_from_args(run, args.netem)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet netem: {exc}", file=sys.stderr)
+        return 2
+    with open_session(config_from_args(args)) as s:
+        node = NetemNode(s, run, args, stop, spec)
+        node.start()
+        return node.run_lockstep() if node.mode == "lockstep" else node.run_realtime()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

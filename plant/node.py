@@ -1,0 +1,237 @@
+"""The plant node (`fleet plant`): integrates every vessel's true dynamics; a thin adapter around
+plant.integrate.rk4_hold and plant.noise, the same code the single-process engine runs.
+
+lockstep: publish VesselState k of every vessel -> wait for Control k of every LIVE agent -> RK4 over
+[t_k, t_k+1) with tau held -> k+1. A dead agent (its liveliness token gone) gets zero thrust; its
+vessel drifts. realtime: the same step paced by the wall clock, with the newest tau of each vessel.
+It records the run (true eta, nu, tau, v_hat at every control instant) and writes it with --result.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from fleet import keys, wire
+from fleet.cli import run_spec_from_args
+from fleet.engine import DIVERGENCE_LIMIT, check_divergence, measure, reference_all
+from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
+from fleet.reference import pack
+from fleet.scenario import ScenarioError
+from fleet.session import config_from_args, declare_lockstep_publisher, open_session
+from plant.integrate import rk4_hold, saturate
+from plant.noise import SensorNoise
+
+
+class PlantNode:
+    def __init__(self, session, run, args, stop: StopFlag) -> None:
+        self.s, self.run, self.args, self.stop = session, run, args, stop
+        self.rid = args.run
+        self.mode = args.time_mode
+        n = run.n
+        self.n = n
+        sc = run.scenario
+        self.x0 = np.hstack([sc.eta0, sc.nu0]).astype(float)
+        self.x = self.x0.copy()
+        self.noises = [SensorNoise(sigma=run.sigma, seed=run.seed, vessel=i + 1) for i in range(n)]
+        self.dist = run.dist.copy()
+        self.dist_amp0 = run.dist[0:6].copy()
+        self.traj = pack(sc.trajectory)
+        self.ctrl_in = wire.FifoInbox()
+        self.cmd_in = wire.FifoInbox()
+        self.ctrl_dec = wire.Decoder(wire.Control)
+        self.cmd_dec = wire.Decoder(wire.Command)
+        self.s.declare_subscriber(keys.all_vessels(run=self.rid, leaf="tau"), self.ctrl_in)
+        self.s.declare_subscriber(keys.command(run=self.rid), self.cmd_in)
+        self.live = LiveSet(session, run=self.rid)
+        self.pubs = [declare_lockstep_publisher(session, keys.plant_state(run=self.rid, vessel=i + 1)) for i in range(n)]
+        self.clock_pub = session.declare_publisher(keys.clock(run=self.rid))
+        self.paused = False
+        self.dead: dict[int, float] = {}
+        self.pending: dict[int, dict[int, wire.Control]] = {}
+        self.latest_tau = np.zeros((n, 6))
+        self.latest_vhat = np.full((n, 6), np.nan)
+
+    # ---- messages ---------------------------------------------------------------------------
+    def _drain(self, timeout: float) -> None:
+        item = self.ctrl_in.get(timeout=timeout)
+        items = [item] if item is not None else []
+        items += self.ctrl_in.drain()
+        for key, payload in items:
+            msg = self.ctrl_dec.decode(payload)
+            if msg is None or not 1 <= msg.vessel <= self.n:
+                if msg is not None:
+                    self.ctrl_dec.dropped += 1
+                continue
+            i = msg.vessel - 1
+            if self.mode == "lockstep":
+                self.pending.setdefault(msg.step, {})[i] = msg
+            else:
+                self.latest_tau[i] = msg.tau
+                if msg.v_hat is not None:
+                    self.latest_vhat[i] = msg.v_hat
+        for _, payload in self.cmd_in.drain():
+            cmd = self.cmd_dec.decode(payload)
+            if cmd is not None:
+                self._command(cmd)
+
+    def _command(self, cmd: wire.Command) -> None:
+        a = cmd.args
+        if cmd.name == "pause":
+            self.paused = True
+        elif cmd.name == "resume":
+            self.paused = False
+        elif cmd.name == "reset":
+            self.x = self.x0.copy()
+        elif cmd.name == "set_disturbance":
+            on = bool(a.get("enabled", True))
+            amp = a.get("amplitude")
+            base = self.dist_amp0 if amp is None else np.array([amp] * 3 + [amp / 220.0] * 3, dtype=float)
+            if amp is not None and not np.any(self.dist_amp0):
+                self.dist[6:12] = [0.0, np.pi / 2, 0.0, 0.0, np.pi / 2, 0.0]
+                self.dist[18] = 1.0
+            self.dist[0:6] = base if on else 0.0
+        elif cmd.name == "set_noise":
+            sig = float(a.get("sigma", 0.0))
+            if np.isfinite(sig) and sig >= 0:
+                for nz in self.noises:
+                    nz.sigma[:] = sig
+                    nz.enabled = sig > 0
+        elif cmd.name == "stop":
+            self.stop.event.set()
+
+    def _update_dead(self) -> set[int]:
+        alive = self.live.agents()
+        for i in range(self.n):
+            if (i + 1) not in alive and i not in self.dead and self.started:
+                self.dead[i] = time.monotonic()
+        return alive
+
+    # ---- the run ----------------------------------------------------------------------------
+    def publish_states(self, k: int, t: float, meas: np.ndarray) -> None:
+        wall = time.time()
+        for i in range(self.n):
+            if i in self.dead:
+                continue
+            self.pubs[i].put(wire.encode(wire.VesselState(
+                vessel=i + 1, step=k, t=t, eta=wire.vec(self.x[i, :6]), nu=wire.vec(self.x[i, 6:]),
+                eta_meas=wire.vec(meas[i, :6]), nu_meas=wire.vec(meas[i, 6:]), paused=self.paused, wall=wall,
+            )))
+
+    def wait_start(self) -> bool:
+        n = self.n
+        need = {("agent", str(i + 1)) for i in range(n)} | {("netem", "0")}
+        ok = self.live.wait_for(lambda live: need <= live, timeout=self.args.start_timeout, stop=self.stop)
+        if not ok:
+            missing = sorted(need - self.live.snapshot())
+            print(f"fleet plant: nodes not live after {self.args.start_timeout:.0f} s: {missing}", file=sys.stderr)
+            return False
+        return wait_matching(self.pubs, timeout=10.0, stop=self.stop)
+
+    def run_loop(self) -> int:
+        self.started = False
+        self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="plant", ident=0))
+        if not self.wait_start():
+            return 1
+        self.started = True
+        run, n, h = self.run, self.n, self.run.h
+        forever = self.mode == "realtime" and self.args.forever
+        steps = run.steps
+        cap = steps if not forever else 0
+        rec = {k: np.full((cap, n, 6), np.nan) for k in ("eta", "nu", "tau", "v_hat", "eta_d")}
+        p = run.plant
+        k = 0
+        t_wall0 = time.perf_counter()
+        next_tick = t_wall0
+        diverged = False
+        clock_every = max(1, int(round(run.control_hz / 20.0)))
+        while (forever or k < steps) and not self.stop:
+            t = k * h
+            noise = np.stack([nz.draw(rows=1)[0] for nz in self.noises], axis=0)
+            meas = measure(self.x, noise)
+            self._update_dead()
+            self.publish_states(k, t, meas)
+            if k % clock_every == 0:
+                self.clock_pub.put(wire.encode(wire.Clock(step=k, t=t, wall=time.time(), mode=self.mode, paused=self.paused)))
+            if self.mode == "lockstep":
+                tau, vhat = self._collect_lockstep(k)
+                if tau is None:
+                    break
+            else:
+                next_tick += h
+                while not self.stop:
+                    left = next_tick - time.perf_counter()
+                    if left <= 0:
+                        break
+                    self._drain(timeout=min(left, 0.05))
+                self._update_dead()
+                tau = self.latest_tau.copy()
+                vhat = self.latest_vhat.copy()
+            for i in self.dead:
+                tau[i] = 0.0
+            ref = reference_all(self.traj, run.offsets, t)
+            if k < cap:
+                rec["eta"][k] = self.x[:, :6]
+                rec["nu"][k] = self.x[:, 6:]
+                rec["tau"][k] = tau
+                rec["v_hat"][k] = vhat
+                rec["eta_d"][k] = ref[:, 0]
+            if check_divergence(self.x, tau, ref, DIVERGENCE_LIMIT):
+                diverged = True
+                k += 1
+                break
+            if not self.paused:
+                self.x = rk4_hold(t, self.x, saturate(tau, p.tau_max), h / run.substeps, run.substeps,
+                                  p.m_diag, p.d_diag, p.restoring, self.dist, run.current)
+            k += 1
+        wall = time.perf_counter() - t_wall0
+        kk = min(k, cap)
+        if self.args.result:
+            np.savez(
+                self.args.result, t=np.arange(kk) * h, eta=rec["eta"][:kk], nu=rec["nu"][:kk], tau=rec["tau"][:kk],
+                v_hat=rec["v_hat"][:kk], eta_d=rec["eta_d"][:kk], diverged=diverged, wall_s=wall,
+                dead=np.array(sorted(i + 1 for i in self.dead), dtype=int),
+                dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
+            )
+        return 0 if (k >= steps or diverged or forever) else (0 if self.stop else 1)
+
+    def _collect_lockstep(self, k: int):
+        n = self.n
+        while not self.stop:
+            got = self.pending.get(k, {})
+            self._update_dead()
+            if all((i in got) or (i in self.dead) for i in range(n)):
+                break
+            self._drain(timeout=0.05)
+        else:
+            return None, None
+        got = self.pending.pop(k, {})
+        for old in [s for s in self.pending if s < k]:
+            del self.pending[old]
+        tau = np.zeros((n, 6))
+        vhat = np.full((n, 6), np.nan)
+        for i, msg in got.items():
+            tau[i] = msg.tau
+            if msg.v_hat is not None:
+                vhat[i] = msg.v_hat
+        return tau, vhat
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = node_parser("fleet plant", "The plant node: every vessel's true dynamics.")
+    p.add_argument("--result", default=None, metavar="FILE.npz", help="write the recorded run here at the end")
+    args = p.parse_args(argv)
+    stop = StopFlag()
+    try:
+        run = run_spec_from_args(args)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet plant: {exc}", file=sys.stderr)
+        return 2
+    with open_session(config_from_args(args)) as s:
+        return PlantNode(s, run, args, stop).run_loop()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
