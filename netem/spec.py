@@ -510,7 +510,7 @@ def parse_link_spec(text: str) -> LinkSpec:
                 position=pos,
             )
         if key in seen:
-            raise SpecError(f"'{word}' given twice (words {seen[key]} and {pos})", word=word, position=pos)
+            raise SpecError(f"'{word}' at word {pos} given twice (first at word {seen[key]})", word=word, position=pos)
         seen[key] = pos
         if key == "clear":
             if len(w.words) != 1:
