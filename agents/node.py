@@ -139,7 +139,7 @@ class AgentNode:
             active=tuple(int(j) + 1 for j in np.nonzero(w > 0)[0]), controller=self.run.controller,
             period_jitter_ms=float(np.percentile(self.lateness, 99) * 1e3) if self.lateness else None,
             state_to_tau_ms=float(np.percentile(self.latency, 50) * 1e3) if self.latency else None,
-            dropped=self.dropped,
+            dropped=self.dropped, samples=self.ticks, missed=self.missed,
         )
         self.tel_pub.put(wire.encode(msg))
 
@@ -191,20 +191,17 @@ class AgentNode:
         return 0
 
     def run_realtime(self) -> int:
+        """Paced by the plant's clock: each new VesselState (one per control period) is answered at
+        once, so tau_k reaches the plant within the period it is meant for. Period jitter is the
+        deviation of the interval between samples from h; a sample not seen within 1.5 h is missed."""
         h = self.run.h
-        nxt = time.perf_counter()
         last_step = -1
+        last_t = None
         while not self.stop:
-            nxt += h
-            left = nxt - time.perf_counter()
-            if left > 0:
-                self.stop.wait(left)
-            late = time.perf_counter() - nxt
-            self.ticks += 1
-            if late > h:
-                self.missed += int(late // h)
-                nxt = time.perf_counter()
-            self.lateness.append(max(0.0, late))
+            if not self.state_in.wait(timeout=1.5 * h):
+                if last_t is not None:
+                    self.missed += 1
+                continue
             payload = self.state_in.get(self.state_key)
             for _, p in self.rx_in.drain():
                 b = self.rx_dec.decode(p)
@@ -215,6 +212,13 @@ class AgentNode:
             st = self.state_dec.decode(payload)
             if st is None or st.step <= last_step:
                 continue
+            now = time.perf_counter()
+            if last_t is not None:
+                gap = st.step - last_step
+                self.missed += max(0, gap - 1)
+                self.lateness.append(abs((now - last_t) - gap * h))
+            last_t = now
+            self.ticks += 1
             last_step = st.step
             self.tx_pub.put(wire.encode(wire.Pose(
                 src=self.me + 1, step=st.step, t=st.t, seq=st.step, eta=st.eta_meas, nu=st.nu_meas)))

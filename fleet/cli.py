@@ -51,12 +51,11 @@ def netem_from_args(run, text: str | None):
         return None
     from netem.spec import NetemSpec, parse_netem_spec
 
-    spec = None
-    if f.default or f.links:
+    if text:  # --netem replaces the scenario's [netem] table
+        spec = parse_netem_spec(text)
+    else:
         spec = NetemSpec.from_toml_dict({"default": f.default, "links": dict(f.links)})
-    if text:
-        extra = parse_netem_spec(text)
-        spec = extra if spec is None else spec.merged(extra)
+    spec.check_vessels(n_vessels=run.n)
     return spec
 
 
@@ -114,8 +113,6 @@ def cmd_sim(argv: list[str]) -> int:
             file=sys.stderr if args.json else sys.stdout,
         )
     if args.json:
-        if res.links is not None:
-            m = dict(m)
         print(json.dumps(m))
     return 0
 

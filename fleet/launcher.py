@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     result = logdir / "result.npz"
     py = [sys.executable, "-m", "fleet.cli"]
     common = [args.scenario, "--controller", args.controller, "--case", args.case, "--run", rid,
-              "--mode", args.mode, "--connect", endpoint, "--telemetry-hz", str(args.telemetry_hz),
+              "--time-mode", args.mode, "--connect", endpoint, "--telemetry-hz", str(args.telemetry_hz),
               "--start-timeout", str(args.start_timeout)]
     for flag, val in (("--reference", args.reference), ("--t-end", args.t_end), ("--control-rate", args.control_rate),
                       ("--seed", args.seed), ("--netem", args.netem)):
@@ -282,6 +282,10 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         lat = [tm.state_to_tau_ms for tm in mon.telemetry.values() if tm.state_to_tau_ms is not None]
         m["period_jitter_p99_ms"] = float(max(jit)) if jit else None
         m["state_to_tau_p50_ms"] = float(np.median(lat)) if lat else None
+        samples = sum(tm.samples for tm in mon.telemetry.values())
+        missed = sum(tm.missed for tm in mon.telemetry.values())
+        m["missed_deadlines"] = int(missed)
+        m["missed_ratio"] = float(missed / (samples + missed)) if samples + missed else None
     return m
 
 

@@ -172,6 +172,10 @@ class Telemetry(Msg, frozen=True, kw_only=True):
     period_jitter_ms: Finite | None = None
     state_to_tau_ms: Finite | None = None
     dropped: NonNegInt = 0
+    samples: NonNegInt = 0
+    """control samples computed so far (realtime)"""
+    missed: NonNegInt = 0
+    """control periods without a new sample (realtime deadline misses)"""
 
 
 class Formation(Msg, frozen=True, kw_only=True):

@@ -49,6 +49,7 @@ class PlantNode:
         self.pubs = [declare_lockstep_publisher(session, keys.plant_state(run=self.rid, vessel=i + 1)) for i in range(n)]
         self.clock_pub = session.declare_publisher(keys.clock(run=self.rid))
         self.paused = False
+        self.overruns = 0
         self.dead: dict[int, float] = {}
         self.pending: dict[int, dict[int, wire.Control]] = {}
         self.latest_tau = np.zeros((n, 6))
@@ -161,6 +162,9 @@ class PlantNode:
                     break
             else:
                 next_tick += h
+                if time.perf_counter() - next_tick > h:  # overrun: slip instead of bursting to catch up
+                    self.overruns += 1
+                    next_tick = time.perf_counter()
                 while not self.stop:
                     left = next_tick - time.perf_counter()
                     if left <= 0:
