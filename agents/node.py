@@ -115,7 +115,7 @@ class AgentNode:
             vessel=self.me + 1, step=st.step, t=t, tau=wire.vec(tau[0]), formation_version=self.formation_version,
             v_hat=wire.vec(v_hat),
         )))
-        if st.wall > 0:
+        if self.mode == "realtime" and st.wall > 0:
             self.latency.append(time.time() - st.wall)
         self._telemetry(st, tau[0], diag[0], w)
 

@@ -417,14 +417,14 @@ def open_session(config: zenoh.Config) -> Iterator[ManagedSession]:
 
 
 def declare_lockstep_publisher(
-    session: Any, key: str, *, express: bool = False, priority: zenoh.Priority | None = None
+    session: Any, key: str, *, express: bool = True, priority: zenoh.Priority | None = None
 ) -> zenoh.Publisher:
     """A publisher for lockstep traffic: reliable and ``CongestionControl.BLOCK``.
 
     The default (DROP) silently loses messages under bursts and a lockstep barrier then waits
-    forever. ``express=True`` skips zenoh's batching; on this machine it made no measurable
-    latency difference (benchmarks/bench_zenoh_hops.py, BENCH_EXPRESS=1), and batching helps
-    the bursts of a lockstep step (one bundle per agent), so the zenoh default (False) is kept.
+    forever. ``express=True`` (the default here) skips zenoh's batching: the raw hop benchmark showed
+    no difference, but a full lockstep step (4 sequential legs through the router) went from
+    7.9 to 4.8 ms per step with it (4 agents, 100 Hz, both measured under the same load).
     """
     kw: dict[str, Any] = dict(
         congestion_control=zenoh.CongestionControl.BLOCK,
