@@ -136,8 +136,20 @@ def _finish_log(ax, ys) -> None:
         ax.set_ylim(lo, hi)
 
 
-def _components(ax, t, y, kind: str) -> None:
-    """The six components of y (K, 6) on a symlog axis."""
+def _components(ax, t, y, kind: str, smooth: float | None = None) -> None:
+    """The six components of y (K, 6): symlog axis; with smooth (s), their moving mean over that window
+    on a linear axis limited to the bulk of the data (noisy runs: the raw samples fill the plot)."""
+    if smooth:
+        ys = moving_mean(t, y, smooth)
+        for k in range(6):
+            ax.plot(t, ys[:, k], color=DOF_COLORS[k], lw=0.8, label=DOF[k])
+        fin = ys[np.isfinite(ys)]
+        if fin.size:
+            lo, hi = np.percentile(fin, [0.5, 99.5])
+            pad = 0.1 * (hi - lo) if hi > lo else 1.0
+            ax.set_ylim(lo - pad, hi + pad)
+        ax.axhline(0.0, color="0.6", lw=0.5)
+        return
     for k in range(6):
         ax.plot(t, y[:, k], color=DOF_COLORS[k], lw=0.8, label=DOF[k])
     lt = LINTHRESH[kind]
@@ -166,13 +178,33 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.linalg.norm(x, axis=-1)
 
 
+def moving_mean(t: np.ndarray, y: np.ndarray, window_s: float) -> np.ndarray:
+    """Centred moving mean of y (K, ...) over window_s seconds (edges: shorter windows)."""
+    if t.size < 2 or window_s <= 0:
+        return y
+    w = max(1, int(round(window_s / (t[1] - t[0]))))
+    if w <= 1:
+        return y
+    c = np.cumsum(np.concatenate([np.zeros((1,) + y.shape[1:]), y], axis=0), axis=0)
+    k = np.arange(y.shape[0])
+    lo = np.clip(k - w // 2, 0, y.shape[0])
+    hi = np.clip(k - w // 2 + w, 0, y.shape[0])
+    return (c[hi] - c[lo]) / (hi - lo).reshape((-1,) + (1,) * (y.ndim - 1))
+
+
+def _moving_rms(t, y, window_s):
+    return np.sqrt(moving_mean(t, y * y, window_s))
+
+
 # ----------------------------------------------------------------------------------------------- comparison
 
 
-def compare_vessel(traces: dict[str, Trace], *, vessel: int, path: Path, title: str) -> Path:
+def compare_vessel(traces: dict[str, Trace], *, vessel: int, path: Path, title: str,
+                   smooth: float | None = None) -> Path:
     """One row per controller, columns (a) |e_i| (b) z_i (c) v_hat_i - v_i (d) tau_i (vessel 0-based).
 
-    Each column shares its y-axis across the rows so the controllers compare directly."""
+    Each column shares its y-axis across the rows so the controllers compare directly. smooth (s):
+    for noisy runs, draw the raw signal faint and its moving mean (|e|: moving rms) on top."""
     ctrls = list(traces)
     fig = _fig(13.0, 2.5 * len(ctrls) + 0.6)
     axs = fig.subplots(len(ctrls), 4, sharex=True, squeeze=False)
@@ -185,10 +217,15 @@ def compare_vessel(traces: dict[str, Trace], *, vessel: int, path: Path, title: 
         i = vessel
         en = _norm(tr.e[:, i])
         e_all.append(en)
-        _logplot(axs[r, 0], tr.t, en, color=CTRL_COLORS.get(name, "k"), lw=0.9)
-        _components(axs[r, 1], tr.t, tr.z[:, i], "z")
-        _components(axs[r, 2], tr.t, tr.obs[:, i], "obs")
-        _components(axs[r, 3], tr.t, tr.tau[:, i], "tau")
+        col = CTRL_COLORS.get(name, "k")
+        if smooth:
+            _logplot(axs[r, 0], tr.t, en, color=col, lw=0.5, alpha=0.25)
+            _logplot(axs[r, 0], tr.t, _moving_rms(tr.t, en, smooth), color=col, lw=0.9)
+        else:
+            _logplot(axs[r, 0], tr.t, en, color=col, lw=0.9)
+        _components(axs[r, 1], tr.t, tr.z[:, i], "z", smooth)
+        _components(axs[r, 2], tr.t, tr.obs[:, i], "obs", smooth)
+        _components(axs[r, 3], tr.t, tr.tau[:, i], "tau", smooth)
         axs[r, 0].set_ylabel(f"{CTRL_NAMES.get(name, name)}\n$|e_{i + 1}|$ (m, rad)")
         for c in range(4):
             _mark_divergence(axs[r, c], tr)
@@ -206,6 +243,9 @@ def compare_vessel(traces: dict[str, Trace], *, vessel: int, path: Path, title: 
         axs[-1, c].set_xlabel("t (s)")
     h, lab = axs[0, 1].get_legend_handles_labels()
     fig.legend(h, lab, loc="outside lower center", ncols=6, fontsize=8, frameon=False)
+    if smooth:
+        title += (f" (b-d: {smooth * 1e3:.0f} ms moving mean, linear axes clipped to 99% of it;"
+                  f" a: raw faint, {smooth * 1e3:.0f} ms moving rms solid)")
     fig.suptitle(title, fontsize=11)
     return _save(fig, path)
 
@@ -218,8 +258,11 @@ def _shared_log_limits(ys: list[np.ndarray]) -> tuple[float, float]:
     return (max(np.percentile(vals, 0.5) / 3, LOG_FLOOR), vals.max() * 3)
 
 
-def compare_norms(traces: dict[str, Trace], *, vessel: int, path: Path, title: str) -> Path:
-    """Four panels, controllers overlaid: |e_i|, |z_i|, |v_hat_i - v_i|, |tau_i| on log axes."""
+def compare_norms(traces: dict[str, Trace], *, vessel: int, path: Path, title: str,
+                  smooth: float | None = None) -> Path:
+    """Four panels, controllers overlaid: |e_i|, |z_i|, |v_hat_i - v_i|, |tau_i| on log axes.
+
+    smooth (s): draw the moving rms of each norm over that window instead of the raw norm (noisy runs)."""
     fig = _fig(13.0, 3.2)
     axs = fig.subplots(1, 4, sharex=True)
     i = vessel
@@ -229,11 +272,13 @@ def compare_norms(traces: dict[str, Trace], *, vessel: int, path: Path, title: s
         ys = []
         for name, tr in traces.items():
             y = _norm(getattr(tr, k)[:, i])
+            if smooth:
+                y = _moving_rms(tr.t, y, smooth)
             ys.append(y)
-            _logplot(axs[c], tr.t, y, color=CTRL_COLORS.get(name, "k"), lw=0.8, alpha=0.85,
+            _logplot(axs[c], tr.t, y, color=CTRL_COLORS.get(name, "k"), lw=1.0 if smooth else 0.8, alpha=0.85,
                      label=CTRL_NAMES.get(name, name) + (" (diverged)" if tr.diverged else ""))
         _finish_log(axs[c], ys)
-        axs[c].set_title(lab, fontsize=10)
+        axs[c].set_title(lab + (f", {smooth * 1e3:.0f} ms rms" if smooth else ""), fontsize=10)
         axs[c].set_xlabel("t (s)")
         axs[c].grid(True, which="major", lw=0.3, alpha=0.6)
     axs[0].legend(fontsize=8, loc="upper right")
@@ -249,7 +294,7 @@ def theta_error_figure(by_case: dict[str, dict[str, Trace]], *, path: Path) -> P
     if not cases:
         return None
     fig = _fig(4.2 * len(cases), 3.3)
-    axs = fig.subplots(1, len(cases), sharey=True, squeeze=False)[0]
+    axs = fig.subplots(1, len(cases), squeeze=False)[0]
     for ax, case in zip(axs, cases):
         for name, tr in by_case[case].items():
             if tr.theta_err is None:
@@ -262,9 +307,9 @@ def theta_error_figure(by_case: dict[str, dict[str, Trace]], *, path: Path) -> P
         ax.set_title(f"{case}", fontsize=10)
         ax.set_xlabel("t (s)")
         ax.grid(True, lw=0.3, alpha=0.6)
+        ax.set_ylim(bottom=0.0)
     axs[0].set_ylabel(r"$|\hat\theta - \theta^*| \,/\, |\theta^*|$ (mean over vessels)")
-    axs[0].legend(fontsize=7, loc="best")
-    axs[0].set_ylim(bottom=0.0)
+    axs[0].legend(fontsize=7, loc="lower right", ncols=2)
     fig.suptitle(r"Parameter estimate vs $\theta^*$ (0 = identified; 1 = as far as $\theta = 0$)", fontsize=11)
     return _save(fig, path)
 

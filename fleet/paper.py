@@ -34,6 +34,7 @@ EXTRA_KEYS = (
     "param_error_initial",  # |theta(0) - theta*| / |theta*|, mean over vessels
     "param_error_final",  # |theta(T) - theta*| / |theta*|, mean over vessels
     "param_error_gain_final",  # the same over the six input-gain entries (Bbar's diagonal)
+    "param_error_gain_half",  # the input-gain error at t_end / 2 (drift check)
     "rms_consensus_error_prev",  # rms |e| over the 5 s window before the last one (growth check)
     "max_consensus_error_last",  # max |e| over the last 5 s
     "diverged_at",  # t (s) of divergence, or None
@@ -51,6 +52,8 @@ EFFORT_FACTOR = 2.0
 SMALL_NEIGHBOURHOOD = 0.05
 #: "stable" under noise: not diverged and the last-window rms |e| at most this times the previous window's
 GROWTH_FACTOR = 2.0
+#: parameter drift: the input-gain error grows by more than this factor over the second half of the run
+DRIFT_FACTOR = 1.25
 #: formation shape reached: rms shape error over the last 5 s below this (m)
 SHAPE_OK = 0.1
 
@@ -102,6 +105,11 @@ def run_one(scenario: str, case: str, controller: str, t_end: float | None, refe
     m["param_error_gain_final"] = (
         float(tr.theta_err_gain[-1].mean()) if tr.theta_err_gain is not None and tr.t.size else None
     )
+    if tr.theta_err_gain is not None and tr.t.size:
+        kh = min(int(np.searchsorted(tr.t, 0.5 * sim_s)), tr.t.size - 1)
+        m["param_error_gain_half"] = float(tr.theta_err_gain[kh].mean())
+    else:
+        m["param_error_gain_half"] = None
     m["rms_consensus_error_prev"] = _window_rms(res.t, en, sim_s - 2 * RMS_WINDOW_S, sim_s - RMS_WINDOW_S)
     mx = float(en[last].max()) if last.any() else float("nan")
     m["max_consensus_error_last"] = mx if np.isfinite(mx) else None
@@ -127,8 +135,11 @@ def _verdict(ok: bool, partial: bool = False) -> str:
     return "supported" if ok else ("partially supported" if partial else "not supported")
 
 
-def evaluate_claims(table: dict[str, dict[str, dict]]) -> list[Claim]:
-    """The paper's statements of its simulation section, each decided from the metrics."""
+def evaluate_claims(table: dict[str, dict[str, dict]], *, reference: str = "shared") -> list[Claim]:
+    """The paper's statements of its simulation section, each decided from the metrics.
+
+    Needs all 3 cases x 3 controllers (returns [] otherwise). reference: the run's reference mode (it
+    decides the formation-shape explanation)."""
     out: list[Claim] = []
     have = {c: set(table.get(c, {})) for c in CASES}
     full = all(have[c] == set(CONTROLLERS) for c in CASES)
@@ -282,7 +293,23 @@ def evaluate_claims(table: dict[str, dict[str, dict]]) -> list[Claim]:
         evidence="total variation " + ", ".join(f"{names[c]} {_fmt(tv[('noise', c)])}" for c in CONTROLLERS)
                  + " N; energy " + ", ".join(f"{names[c]} {_fmt(en[c])}" for c in CONTROLLERS) + " N^2 s",
     ))
-    # 11. formation shape (what the reference mode gives)
+    # 11. noise: smooth learning with BLC
+    gf = {c: g("noise", c, "param_error_gain_final") for c in CONTROLLERS}
+    gh = {c: g("noise", c, "param_error_gain_half") for c in CONTROLLERS}
+    drift = {c: (gf[c] is not None and gh[c] is not None and gh[c] > 0 and gf[c] > DRIFT_FACTOR * gh[c])
+             for c in CONTROLLERS}
+    ok_small = gf["blc"] is not None and all(gf[c] is None or gf["blc"] <= gf[c] for c in CONTROLLERS)
+    out.append(Claim(
+        id="noise_blc_learning",
+        paper="Noise case: BLC ensures a smooth learning process; LSMC's noisy control makes its learning noisy "
+              "(fig 9c, 10c).",
+        criterion=f"under noise, BLC's final input-gain error |theta_B - theta_B*| / |theta_B*| is the smallest of the "
+                  f"three and does not drift (grows by at most {DRIFT_FACTOR:g}x from t_end/2 to t_end)",
+        verdict=_verdict(ok_small and not drift["blc"], ok_small or not drift["blc"]),
+        evidence="input-gain error at t_end/2 -> t_end: " + ", ".join(
+            f"{names[c]} {_fmt(gh[c])} -> {_fmt(gf[c])}{' (drifting)' if drift[c] else ''}" for c in CONTROLLERS),
+    ))
+    # 12. formation shape (what the reference mode gives)
     sh = {c: g("nominal", c, "rms_shape_error") for c in CONTROLLERS}
     ok = all(v is not None and v < SHAPE_OK for v in sh.values())
     out.append(Claim(
@@ -290,9 +317,10 @@ def evaluate_claims(table: dict[str, dict[str, dict]]) -> list[Claim]:
         paper="The vessels form the prescribed quadrilateral (Delta_ij, 10 m square) while following the line.",
         criterion=f"rms over the edges of |eta_i - eta_j - Delta_ij| over the last 5 s below {SHAPE_OK} m (nominal)",
         verdict=_verdict(ok),
-        evidence=", ".join(f"{names[c]} {_fmt(sh[c])} m" for c in CONTROLLERS)
-                 + ". With one shared eta^d (the paper's simulation) e = 0 is a shrunken trapezoid, not the square; "
-                   "`--reference slots` (eta_i^d = eta^d + h_i) gives the exact shape.",
+        evidence=f"reference {reference}: " + ", ".join(f"{names[c]} {_fmt(sh[c])} m" for c in CONTROLLERS)
+                 + (". With one shared eta^d (the paper's simulation) e = 0 is a shrunken trapezoid, not the square; "
+                    "`--reference slots` (eta_i^d = eta^d + h_i) gives the exact shape." if reference == "shared" else
+                    ". eta_i^d = eta^d + h_i with h_i - h_j = Delta_ij: e = 0 is the exact Delta shape."),
     ))
     return out
 
@@ -353,6 +381,10 @@ FIGURES = (
 )
 
 
+#: smoothing window of the noise-case figures (s)
+NOISE_SMOOTH_S = 0.1
+
+
 def write_figures(results: dict[str, dict[str, RunOut]], out: Path, *, reference: str = "") -> list[Path]:
     from fleet import figures as F
 
@@ -363,12 +395,14 @@ def write_figures(results: dict[str, dict[str, RunOut]], out: Path, *, reference
     for case, traces in by_case.items():
         if not traces:
             continue
+        # noisy runs: a moving mean/rms over 0.1 s makes the controllers distinguishable
+        sm = NOISE_SMOOTH_S if case == "noise" else None
         paths.append(F.compare_norms(traces, vessel=0, path=out / f"{case}_norms.png",
-                                     title=f"AUV 1, {ttl.get(case, case)}: BLC vs LC vs LSMC"))
+                                     title=f"AUV 1, {ttl.get(case, case)}: BLC vs LC vs LSMC", smooth=sm))
         vessels = range(next(iter(traces.values())).n) if case == "nominal" else [0]
         for i in vessels:
             paths.append(F.compare_vessel(traces, vessel=i, path=out / f"{case}_auv{i + 1}.png",
-                                          title=f"AUV {i + 1}, {ttl.get(case, case)}"))
+                                          title=f"AUV {i + 1}, {ttl.get(case, case)}", smooth=sm))
     p = F.theta_error_figure(by_case, path=out / "theta_error.png")
     if p is not None:
         paths.append(p)
@@ -452,13 +486,14 @@ def main(argv: list[str] | None = None) -> int:
         bar.close()
     table = {case: {c: r.metrics for c, r in per.items()} for case, per in results.items()}
     (out / "metrics.json").write_text(json.dumps(table, indent=2) + "\n")
-    claims = evaluate_claims(table)
+    claims = evaluate_claims(table, reference=reference)
     md = metrics_markdown(table, scenario=args.scenario, reference=reference, t_end=args.t_end)
     cmd = claims_markdown(claims, reference=reference) if claims else ""
     crit = (
         "\nCriteria constants: "
         f"OBS_ZERO {OBS_ZERO}, PARAM_OK {PARAM_OK}, EFFORT_FACTOR {EFFORT_FACTOR}, "
-        f"SMALL_NEIGHBOURHOOD {SMALL_NEIGHBOURHOOD}, GROWTH_FACTOR {GROWTH_FACTOR}, SHAPE_OK {SHAPE_OK}.\n"
+        f"SMALL_NEIGHBOURHOOD {SMALL_NEIGHBOURHOOD}, GROWTH_FACTOR {GROWTH_FACTOR}, DRIFT_FACTOR {DRIFT_FACTOR}, "
+        f"SHAPE_OK {SHAPE_OK}.\n"
     )
     (out / "metrics.md").write_text(md + ("\n" + cmd + crit if cmd else ""))
     if claims:
