@@ -1,0 +1,305 @@
+"""Process-level tests of the lockstep emulator (`fleet run`): real processes, real zenoh on 127.0.0.1.
+
+- lockstep equals the single-process engine (`fleet sim`) to <= 1e-9 over the whole run, for the
+  paper's nominal, disturbance and noise cases and with a seeded netem delay + jitter + loss; one
+  longer nominal case at 1 kHz control;
+- two lockstep runs with one seed are identical;
+- garbage, truncated, NaN-filled and wrong-type payloads on the run's keys are dropped and counted,
+  every node keeps running and the result is unchanged (the barrier neither advances nor stalls);
+- two runs at once (separate launchers; and two runs sharing ONE router) do not see each other.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from helpers_proc import (
+    PAPER,
+    FleetRun,
+    ProcGroup,
+    fleet_sim,
+    fleet_run,
+    free_port,
+    load_trace,
+    new_run_id,
+    node_argv,
+    run_to_end,
+    trace_diff,
+    wait_until,
+)
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+
+TOL = 1e-9
+BASE = ["--t-end", "3", "--control-rate", "100", "--seed", "7"]
+NETEM = "delay 30ms 10ms loss 10%"
+CASES = {
+    "nominal": ["--case", "nominal"],
+    "disturbance": ["--case", "disturbance"],
+    "noise": ["--case", "noise"],
+    "netem": ["--case", "nominal", "--netem", NETEM],
+}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """runs(name, extra_args) -> (trace of `fleet run`, its --json report, trace of `fleet sim`); cached."""
+    base = tmp_path_factory.mktemp("lockstep")
+    cache: dict = {}
+
+    def get(name: str, args: list[str]):
+        if name not in cache:
+            d = base / name
+            d.mkdir()
+            rc, fr = run_to_end([str(PAPER), *args, "--json", "--trace", str(d / "run.npz")], d, tag=f"ls-{name}")
+            assert rc == 0, fr.diagnostics()
+            fleet_sim([str(PAPER), *args, "--trace", str(d / "sim.npz")])
+            cache[name] = (d / "run.npz", fr.json(), d / "sim.npz")
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_lockstep_equals_engine(runs, name):
+    args = BASE + CASES[name]
+    run_trace, report, sim_trace = runs(name, args)
+    tr = load_trace(run_trace)
+    assert tr["t"].shape[0] == 300, "the whole run (3 s at 100 Hz) is recorded"
+    diff = trace_diff(run_trace, sim_trace)
+    assert max(diff.values()) <= TOL, diff
+    assert report["mode"] == "lockstep" and report["dead_agents"] == [] and not report["diverged"]
+    assert report["processes"] == 7  # router, netem, 4 agents, plant
+    assert set(report["links"]) == {"1->2", "2->1", "2->3", "3->2", "3->4", "4->3"}
+    if name == "netem":
+        st = report["links"]
+        assert all(s["dropped"] > 0 for s in st.values()), st  # 10 % of 300 per link
+        assert all(25.0 <= s["mean_delay_ms"] <= 35.0 for s in st.values()), st
+    else:
+        assert all(s["dropped"] == 0 and s["delivered"] == 300 for s in report["links"].values())
+
+
+def test_lockstep_equals_engine_1khz(tmp_path):
+    """The paper's own rate: 1 kHz control for 1 s (1000 barrier steps)."""
+    args = ["--t-end", "1", "--control-rate", "1000", "--seed", "7", "--case", "nominal"]
+    rc, fr = run_to_end([str(PAPER), *args, "--json", "--trace", str(tmp_path / "run.npz")], tmp_path, tag="ls-1k")
+    assert rc == 0, fr.diagnostics()
+    fleet_sim([str(PAPER), *args, "--trace", str(tmp_path / "sim.npz")])
+    assert load_trace(tmp_path / "run.npz")["t"].shape[0] == 1000
+    diff = trace_diff(tmp_path / "run.npz", tmp_path / "sim.npz")
+    assert max(diff.values()) <= TOL, diff
+
+
+def test_lockstep_repeatable(runs, tmp_path):
+    """Two lockstep runs with one seed (netem jitter + loss draws included) are identical."""
+    args = BASE + CASES["netem"]
+    first, report1, _ = runs("netem", args)
+    rc, fr = run_to_end([str(PAPER), *args, "--json", "--trace", str(tmp_path / "again.npz")], tmp_path, tag="ls-rep")
+    assert rc == 0, fr.diagnostics()
+    diff = trace_diff(first, tmp_path / "again.npz")
+    assert max(diff.values()) == 0.0, diff
+    assert fr.json()["links"] == report1["links"]
+
+
+# ---- garbage on the wire ---------------------------------------------------------------------------
+
+
+def _garbage_payloads() -> dict[str, list[bytes]]:
+    """Per message kind: bytes that must all be refused by the strict decoders."""
+    from fleet import wire
+
+    z6 = (0.0,) * 6
+    nan6 = (float("nan"),) * 6
+    inf6 = (float("inf"), 0.0, 0.0, 0.0, 0.0, 0.0)
+    raw = msgspec.msgpack.encode
+    st = wire.encode(wire.VesselState(vessel=2, step=5, t=0.05, eta=z6, nu=z6, eta_meas=z6, nu_meas=z6))
+    pose = wire.Pose(src=2, step=5, t=0.05, seq=5, eta=z6, nu=z6)
+    bundle = wire.encode(wire.PoseBundle(dst=2, step=5, t=0.05, poses=(pose,)))
+    ctl = wire.encode(wire.Control(vessel=2, step=5, t=0.05, tau=z6))
+    generic = [b"", b"\x00", b"garbage \xff\xfe not msgpack", bytes(range(256)), raw({"a": 1}), raw([1, 2, 3]),
+               raw(["Pose"]), raw(["NoSuchType", 1, 2])]
+    return {
+        "state": generic + [st[: len(st) // 2], st[:-1],
+                            raw(["VesselState", 1, 2, 5, 0.05, nan6, z6, z6, z6, False, 0.0]),
+                            raw(["VesselState", 1, 2, 5, 0.05, z6, z6, inf6, z6, False, 0.0]),
+                            raw(["VesselState", 99, 2, 5, 0.05, z6, z6, z6, z6, False, 0.0]),  # unknown version
+                            raw(["VesselState", 1, 2, 5, 0.05, z6[:5], z6, z6, z6, False, 0.0]),  # short array
+                            ctl],  # a valid message of another type
+        "tx": generic + [wire.encode(pose)[:-3],
+                         raw(["Pose", 1, 2, 5, 0.05, 5, nan6, z6]),
+                         raw(["Pose", 1, 2, 5, float("nan"), 5, z6, z6]),
+                         raw(["Pose", 2, 2, 5, 0.05, 5, z6, z6]),
+                         raw(["Pose", 1, -1, 5, 0.05, 5, z6, z6]),  # vessel id < 1
+                         st],
+        "rx": generic + [bundle[:-1], bundle[: len(bundle) // 3],
+                         raw(["PoseBundle", 1, 2, 5, 0.05, [["Pose", 1, 1, 5, 0.05, 5, nan6, z6]]]),
+                         raw(["PoseBundle", 1, 2, 5, float("inf"), []]),
+                         ctl],
+        "tau": generic + [ctl[:-2], ctl[:7],
+                          raw(["Control", 1, 2, 5, 0.05, nan6, 0, None]),
+                          raw(["Control", 1, 2, 5, 0.05, z6, 0, inf6]),
+                          raw(["Control", 1, 2, -3, 0.05, z6, 0, None]),  # negative step
+                          raw(["Control", 7, 2, 5, 0.05, z6, 0, None]),  # unknown version
+                          wire.encode(pose)],
+        "formation": generic + [raw(["Formation", 1, 9, "slots", [[1, 2, nan6]], [], 0, 0.0]),
+                                raw(["Formation", 1, 9, "bogus", [], [], 0, 0.0]),
+                                wire.encode(wire.Formation(version=9, edges=((1, 2, z6),)))[:-4]],
+        "netem/config": generic + [raw(["NetemConfig", 1, 9, 12345, None, 0, 0.0]),
+                                   raw(["NetemConfig", 1, 9, "loss 100%", None, 0, float("nan")]),
+                                   wire.encode(wire.NetemConfig(version=9, spec="loss 100%"))[:-2]],
+        "command": generic + [raw(["Command", 1, "explode", {}, 0, 0.0]),
+                              raw(["Command", 1, "set_noise", {"sigma": float("nan")}, 0, 0.0]),
+                              raw(["Command", 1, "pause", {}, 0, float("nan")]),
+                              wire.encode(wire.Command(name="stop"))[:-1]],
+    }
+
+
+class Spammer:
+    """Publishes every garbage payload on the run's keys in a loop until stopped (its own thread)."""
+
+    def __init__(self, session, run_id: str) -> None:
+        from fleet import keys
+
+        g = _garbage_payloads()
+        self.targets = []
+        for v in (1, 2, 3, 4):
+            self.targets += [(keys.plant_state(run=run_id, vessel=v), g["state"]),
+                             (keys.pose_tx(run=run_id, vessel=v), g["tx"]),
+                             (keys.pose_rx(run=run_id, vessel=v), g["rx"]),
+                             (keys.control(run=run_id, vessel=v), g["tau"])]
+        self.targets += [(keys.formation(run=run_id), g["formation"]),
+                         (keys.netem_config(run=run_id), g["netem/config"]),
+                         (keys.command(run=run_id), g["command"])]
+        self.pubs = [(session.declare_publisher(k), payloads) for k, payloads in self.targets]
+        self.sent = 0
+        self.rounds = 0
+        self.error: BaseException | None = None
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+
+    def _loop(self) -> None:
+        try:
+            i = 0
+            while not self.stop.is_set():
+                for pub, payloads in self.pubs:
+                    pub.put(payloads[i % len(payloads)])
+                    self.sent += 1
+                i += 1
+                self.rounds += 1
+                self.stop.wait(0.01)
+        except BaseException as exc:  # noqa: BLE001 - reported by the test
+            self.error = exc
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(5)
+
+
+def test_garbage_is_dropped_and_result_unchanged(runs, tmp_path):
+    """Garbage on state/tx/rx/tau (every vessel), formation, netem/config and command during a
+    lockstep run: dropped and counted; all nodes keep running; the trace equals a clean run's."""
+    from helpers_proc import zenoh_client
+
+    args = BASE + CASES["nominal"]
+    clean, _, _ = runs("nominal", args)
+    with fleet_run([str(PAPER), *args, "--json", "--trace", str(tmp_path / "dirty.npz")], tmp_path, tag="ls-garb") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s, Spammer(s, fr.run_id) as sp:
+            # the launcher exits non-zero if the router, netem or plant dies; a dead agent shows in
+            # dead_agents: so spamming until the launcher exits covers every node
+            rc = fr.wait(timeout=120)
+        assert sp.error is None, sp.error
+    assert rc == 0, fr.diagnostics()
+    assert sp.rounds >= 20, f"only {sp.rounds} garbage rounds were sent during the run"
+    diff = trace_diff(clean, tmp_path / "dirty.npz")
+    assert max(diff.values()) == 0.0, f"garbage changed the result: {diff}"
+    rep = fr.json()
+    assert rep["dead_agents"] == []
+    assert rep["dropped_messages"] > 0, "the agents' decoders counted no dropped message"
+    with np.load(fr.logdir() / "result.npz") as r:
+        assert int(r["dropped"]) > 0, "the plant counted no dropped tau/command message"
+    for log in sorted(fr.logdir().glob("*.log")):
+        text = log.read_text(errors="replace")
+        assert "Traceback" not in text, f"{log.name}:\n{text[-3000:]}"
+
+
+# ---- two runs on one machine -------------------------------------------------------------------------
+
+
+def test_two_runs_at_once(runs, tmp_path):
+    """Two launchers at once (own run ids, own routers): each equals its own `fleet sim`."""
+    a_args = BASE + CASES["disturbance"]
+    b_args = BASE + CASES["netem"]
+    _, _, a_sim = runs("disturbance", a_args)
+    _, _, b_sim = runs("netem", b_args)
+    a = FleetRun([str(PAPER), *a_args, "--json", "--trace", str(tmp_path / "a.npz")], tmp_path, tag="two-a")
+    b = FleetRun([str(PAPER), *b_args, "--json", "--trace", str(tmp_path / "b.npz")], tmp_path, tag="two-b")
+    try:
+        a.start()
+        b.start()
+        a.wait_ready()
+        b.wait_ready()
+        assert b.proc.poll() is None and a.proc.poll() is None, "the runs did not overlap"
+        ra, rb = a.wait(), b.wait()
+    finally:
+        a.cleanup()
+        b.cleanup()
+    assert ra == 0, a.diagnostics()
+    assert rb == 0, b.diagnostics()
+    da, db = trace_diff(a_sim, tmp_path / "a.npz"), trace_diff(b_sim, tmp_path / "b.npz")
+    assert max(da.values()) <= TOL, da
+    assert max(db.values()) <= TOL, db
+
+
+def test_two_runs_share_one_router(runs, tmp_path):
+    """Two runs whose nodes all connect to ONE router: only the fleet/<run>/ prefix separates them."""
+    a_args = BASE + CASES["disturbance"]
+    b_args = BASE + CASES["noise"]
+    _, _, a_sim = runs("disturbance", a_args)
+    _, _, b_sim = runs("noise", b_args)
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    rids = {"a": new_run_id("share-a"), "b": new_run_id("share-b")}
+    g = ProcGroup(run_ids=list(rids.values()))
+    try:
+        import sys
+
+        router_out = tmp_path / "router.out"
+        router = g.start([sys.executable, "-m", "fleet.router", "--listen", ep], log=tmp_path / "router.log",
+                         stdout=router_out)
+        wait_until(lambda: "router listening" in router_out.read_text(), timeout=30, what="router")
+        plants = {}
+        for name, args in (("a", a_args), ("b", b_args)):
+            rid = rids[name]
+            extra = [*args, "--time-mode", "lockstep"]
+            g.start(node_argv("netem", PAPER, run_id=rid, endpoint=ep, extra=extra), log=tmp_path / f"{name}-netem.log")
+            for i in (1, 2, 3, 4):
+                g.start(node_argv("agent", PAPER, run_id=rid, endpoint=ep, extra=[*extra, "--id", str(i)]),
+                        log=tmp_path / f"{name}-agent{i}.log")
+            plants[name] = g.start(node_argv("plant", PAPER, run_id=rid, endpoint=ep,
+                                             extra=[*extra, "--result", str(tmp_path / f"{name}.npz")]),
+                                   log=tmp_path / f"{name}-plant.log")
+        for name, p in plants.items():
+            try:
+                rc = p.wait(timeout=150)
+            except Exception:
+                rc = None
+            assert rc == 0, f"plant {name}: rc {rc}\n{(tmp_path / f'{name}-plant.log').read_text()[-2000:]}"
+        assert router.poll() is None
+    finally:
+        g.cleanup()
+    for name, sim in (("a", a_sim), ("b", b_sim)):
+        with np.load(tmp_path / f"{name}.npz") as r:
+            got = {k: r[k] for k in ("t", "eta", "nu", "tau")}
+        d = trace_diff(got, sim)
+        assert max(d.values()) <= TOL, (name, d)
