@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import LogLocator, MaxNLocator, NullLocator
 
 from fleet.formation import consensus_error_true, slot_offsets
 
@@ -124,6 +124,8 @@ def _save(fig: Figure, path: Path) -> Path:
 
 def _logplot(ax, t, y, **kw) -> None:
     ax.semilogy(t, np.maximum(np.abs(y), LOG_FLOOR), **kw)
+    ax.yaxis.set_major_locator(LogLocator(base=10.0, numticks=8))
+    ax.yaxis.set_minor_locator(NullLocator())
 
 
 def _finish_log(ax, ys) -> None:
@@ -156,6 +158,7 @@ def _components(ax, t, y, kind: str, smooth: float | None = None) -> None:
     ax.set_yscale("symlog", linthresh=lt)
     top = np.nanmax(np.abs(y[np.isfinite(y)])) if np.any(np.isfinite(y)) else 1.0
     ax.set_yticks(_symlog_ticks(lt, top))
+    ax.yaxis.set_minor_locator(NullLocator())  # symlog minor ticks are many and slow to lay out
     ax.axhline(0.0, color="0.6", lw=0.5)
 
 
