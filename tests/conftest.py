@@ -36,6 +36,7 @@ def paper_run(paper_scenario):
     from fleet.scenario import configure
 
     def get(controller: str, case: str = "nominal", reference: str | None = None, t_end: float | None = None):
+        reference = reference or paper_scenario.file.reference
         key = (controller, case, reference, t_end)
         if key not in _RUNS:
             run = configure(paper_scenario, controller=controller, case=case, reference=reference, t_end=t_end)
