@@ -5,20 +5,22 @@ clock: every call passes the time ``t`` in seconds, from any source, as long as 
 per link (lockstep sim time ``t = k * dt``, or ``time.monotonic()`` in realtime). It is not
 thread-safe: one owner calls it.
 
-What happens to a message sent at ``t`` (all random draws are made here, in ``send``, in this fixed
-order, each kind from its own random stream, so that e.g. changing the duplicate percentage does not
-reshuffle the loss pattern; ``deliver`` draws nothing, so when and how often it is called cannot
-change the schedule):
+What happens to a message sent at ``t`` (every random draw is made here, in ``send``, in this fixed
+order; ``deliver`` draws nothing, so when and how often it is called cannot change the schedule):
 
 1. cut: if the spec says ``cut``, the message is dropped (no draws).
 2. duplicate: with probability ``duplicate`` a second copy is made (``Delivery.duplicate`` is true
-   for it). Each copy then goes through steps 3-5 on its own, the original first: its own loss
-   draw, reorder draw and delay draw, like tc's clone that re-enters the qdisc. (tc lets one loss
-   event remove only one of the two copies; here each copy is lost or not independently.)
-3. loss: random / gemodel / state (``netem.models``).
-4. reorder: tc semantics (``netem.models.Reorderer``): a selected message skips the delay and the
-   rate queue and arrives at ``t``, ahead of everything still in flight.
-5. delay: ``t + d`` with d from the delay distribution; then
+   for it).
+3. the original: its delay d is drawn, then its loss is decided (random / gemodel / state,
+   ``netem.models``); if it survives, the reorder decision (tc semantics, ``netem.models.Reorderer``:
+   a selected message skips the delay and the rate queue and arrives at ``t``, ahead of
+   everything still in flight), then it is scheduled (step 5).
+4. the duplicate, if any: its own delay draw and its own loss draw, with the loss probability a
+   message sent right after the original would have (``next_probability()`` of the loss model: it
+   sees the same channel state, but does not advance the Markov chain); then reorder and schedule
+   like the original. (tc re-enqueues the clone through the whole qdisc and lets one loss event
+   remove only one of the two copies; here each copy is lost or not on its own.)
+5. schedule: ``t + d``, then
    * with ``rate``: tc's rule ``max(t + d, tail) + serialisation`` (``tail`` = the latest scheduled
      arrival on the link): queueing delay accumulates and order is FIFO, as in tc;
    * else with ``fifo`` (a project extension): ``max(t + d, tail)``, a real pipe's order: jitter never
@@ -27,6 +29,14 @@ change the schedule):
      Default chosen to be tc's because the project promises tc semantics and because it keeps the
      delay distribution exactly the one asked for (FIFO order distorts it upwards when the jitter
      is large against the send interval).
+
+Each kind of draw has its own random stream (delay, loss, duplicate, reorder, and one for the
+duplicate copies' delay and loss). So, with one seed, runs that differ only in some parameters share
+their random numbers (common random numbers, handy for parameter sweeps): the originals' delays do
+not depend on the loss, duplicate or reorder settings (a reordered message just does not use its
+delay); the originals' loss pattern does not depend on the delay, duplicate or reorder settings;
+the duplicate decisions depend on nothing else. The reorder decisions do depend on the loss and
+duplicate settings, because tc's gap counts the messages that were not lost.
 
 ``deliver(t)`` pops every message with arrival time ``<= t`` in arrival order, ties broken by send
 order (and the original before its duplicate).
@@ -151,7 +161,7 @@ def link_seed(*, run_seed: int, src: int, dst: int) -> int:
     return int.from_bytes(ss.generate_state(4, np.uint32).tobytes(), "little")
 
 
-_STREAMS = ("delay", "loss", "duplicate", "reorder")
+_STREAMS = ("delay", "loss", "duplicate", "reorder", "copy")
 
 
 class Link:
@@ -177,6 +187,7 @@ class Link:
         "_tail",
         "_rand",
         "_delay",
+        "_copy_delay",
         "_const_delay",
         "_loss",
         "_loss_fn",
@@ -206,6 +217,7 @@ class Link:
         self._tail = -math.inf
         self._loss: CorrelatedBernoulli | GilbertElliott | FourStateMarkov | None = None
         self._delay = DelayModel(delay_s=0.0, jitter_s=0.0, rng=self._rand["delay"])
+        self._copy_delay = DelayModel(delay_s=0.0, jitter_s=0.0, rng=self._rand["copy"])
         self._dup = CorrelatedBernoulli(probability=0.0, rng=self._rand["duplicate"])
         self._reorder = Reorderer(probability=0.0, rng=self._rand["reorder"])
         self._changed_at: float | None = None
@@ -217,12 +229,13 @@ class Link:
         if not isinstance(spec, LinkSpec):
             raise TypeError(f"spec: expected a LinkSpec, got {type(spec).__name__}")
         self._spec = spec
-        self._delay.set_params(
-            delay_s=spec.delay_s,
-            jitter_s=spec.jitter_s,
-            correlation=spec.delay_correlation,
-            distribution=spec.distribution,
-        )
+        for model in (self._delay, self._copy_delay):
+            model.set_params(
+                delay_s=spec.delay_s,
+                jitter_s=spec.jitter_s,
+                correlation=spec.delay_correlation,
+                distribution=spec.distribution,
+            )
         self._const_delay = spec.delay_s if spec.jitter_s == 0.0 else None
         loss = spec.loss
         old = self._loss
@@ -312,29 +325,40 @@ class Link:
             return
         if size_bytes < 0:
             raise ValueError(f"size_bytes: expected >= 0, got {size_bytes!r}")
-        if self._dup_on and self._dup.draw():
-            self._duplicated += 1
-            copies: tuple[bool, ...] = (False, True)
-        else:
-            copies = (False,)
+        dup = self._dup_on and self._dup.draw()
+        d = self._const_delay
+        if d is None:
+            d = self._delay.draw()
         lost = self._loss_fn
-        for dup in copies:
-            if lost is not None and lost():
+        if lost is not None and lost():
+            self._dropped += 1
+        else:
+            self._schedule(t, d, size_bytes, seq, payload, False)
+        if dup:
+            self._duplicated += 1
+            d = self._const_delay
+            if d is None:
+                d = self._copy_delay.draw()
+            loss = self._loss
+            q = 0.0 if loss is None else loss.next_probability()
+            if q > 0.0 and (q >= 1.0 or self._rand["copy"].uniform() < q):
                 self._dropped += 1
-                continue
-            if self._reorder_on and self._reorder.immediate():
-                arrival = t
             else:
-                d = self._const_delay
-                arrival = t + (d if d is not None else self._delay.draw())
-                if self._rate is not None:
-                    arrival = self._rate.schedule(t_ready=arrival, size_bytes=size_bytes, tail=self._tail)
-                elif self._fifo and arrival < self._tail:
-                    arrival = self._tail
-                if arrival > self._tail:
-                    self._tail = arrival
-            self._counter += 1
-            heapq.heappush(self._heap, (arrival, self._counter, seq, t, payload, dup))
+                self._schedule(t, d, size_bytes, seq, payload, True)
+
+    def _schedule(self, t: float, d: float, size_bytes: int, seq: int, payload: object, dup: bool) -> None:
+        if self._reorder_on and self._reorder.immediate():
+            arrival = t
+        else:
+            arrival = t + d
+            if self._rate is not None:
+                arrival = self._rate.schedule(t_ready=arrival, size_bytes=size_bytes, tail=self._tail)
+            elif self._fifo and arrival < self._tail:
+                arrival = self._tail
+            if arrival > self._tail:
+                self._tail = arrival
+        self._counter += 1
+        heapq.heappush(self._heap, (arrival, self._counter, seq, t, payload, dup))
 
     def deliver(self, *, t: float) -> list[Delivery]:
         """Pop every message whose arrival time is ``<= t``, in arrival order (ties: send order).

@@ -58,6 +58,9 @@ Loss models
       (1->3 p13, 1->4 p14, 2->3 p23, 3->1 p31, 3->2 p32, 4->1 always, otherwise stay), and the message
       is lost iff the new state is 3 or 4, which is the model of ``man tc-netem`` and of the kernel.
       Both chains start in the good/gap state.
+    * Every loss model also has ``next_probability()``: the probability that a message sent next
+      would be lost given the current state, without advancing the state (the link uses it for
+      a duplicate copy, which meets the same channel state as its original).
 
 Reordering (:class:`Reorderer`, tc semantics)
     ``reorder P [CORR] gap G``: the first ``G - 1`` messages after a reordered one (and the first
@@ -290,6 +293,17 @@ class CorrelatedBernoulli:
             return self._r.uniform() < self._p
         return self._z.next() < self._thr
 
+    def next_probability(self) -> float:
+        """P(the next draw is True | the stream so far), without drawing: p, or for a correlated
+        stream ``Phi((Phi^-1(p) - a z) / sqrt(1 - a^2))`` given the last value z."""
+        z = self._z._z
+        a, b = self._z._a, self._z._b
+        if a == 0.0 or z is None or self._p <= 0.0 or self._p >= 1.0:
+            return self._p
+        if b == 0.0:
+            return 1.0 if z < self._thr else 0.0
+        return 0.5 * math.erfc(-((self._thr - a * z) / b) * _SQRT1_2)
+
 
 def _x_uniform(z: float) -> float:
     return math.erf(z * _SQRT1_2)  # 2 Phi(z) - 1
@@ -436,6 +450,12 @@ class GilbertElliott:
             return True
         return self._r.uniform() < q
 
+    def next_probability(self) -> float:
+        """P(the next message is lost | the current state), without advancing the chain."""
+        if self._bad:
+            return self._rr * self._lg + (1.0 - self._rr) * self._lb
+        return self._p * self._lb + (1.0 - self._p) * self._lg
+
 
 _STATE_NAMES = {1: "gap_tx", 2: "burst_tx", 3: "burst_loss", 4: "gap_loss"}
 
@@ -497,6 +517,17 @@ class FourStateMarkov:
             s = 1
         self._s = s
         return s >= 3
+
+    def next_probability(self) -> float:
+        """P(the next message is lost | the current state), without advancing the chain."""
+        s = self._s
+        if s == 1:
+            return self._p13_14
+        if s == 2:
+            return self._p23
+        if s == 3:
+            return 1.0 - self._p31_32
+        return 0.0
 
 
 class Reorderer:

@@ -393,6 +393,21 @@ def test_duplicate_rate(corr: float) -> None:
     assert all(d.payload in originals for d in out if d.duplicate)
 
 
+def test_duplicate_copies_meet_the_loss() -> None:
+    # under Bernoulli loss p a duplicate copy is lost with probability p, independently of its original
+    p, d = 0.2, 0.5
+    link, out = run(f"loss {100 * p}% duplicate {100 * d}%")
+    s = link.stats
+    copies_delivered = sum(x.duplicate for x in out)
+    copies_lost = s.duplicated - copies_delivered
+    assert abs(copies_lost / s.duplicated - p) < K * math.sqrt(p * (1 - p) / s.duplicated)  # binomial
+    originals_lost = s.dropped - copies_lost
+    assert abs(originals_lost / N - p) < K * math.sqrt(p * (1 - p) / N)
+    # a channel in a state that loses everything loses the copies too
+    link, out = run("loss gemodel 100% 0% duplicate 50%", n=1000)
+    assert out == [] and link.stats.dropped == 1000 + link.stats.duplicated
+
+
 def test_reorder_rate_gap_1() -> None:
     p = 0.25
     link, out = run(f"delay 100ms reorder {100 * p}%")
