@@ -4,12 +4,13 @@ Run: ``.venv/bin/python benchmarks/bench_netem.py [--messages N] [--repeat R]``.
 
 Traffic shape: one message per 10 ms step, ``deliver`` called every step (lockstep-like), so a
 delayed link holds about delay/10 ms messages in flight. Figures are the best of R runs, in
-microseconds per message, and the ratio to the baseline measured in the same run.
+microseconds per message, and the ratio to the deque baseline measured alternately with each case.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from collections import deque
 
@@ -50,19 +51,25 @@ def _link(text: str, n: int) -> float:
     return time.perf_counter() - t0
 
 
-def main(messages: int = 200_000, repeat: int = 3) -> None:
-    """Print the per-message cost (us) of each case and its ratio to the deque baseline."""
-    base = min(_baseline(messages) for _ in range(repeat)) / messages * 1e6
-    print(f"{'case':<24} {'us/msg':>8} {'x baseline':>11}")
-    print(f"{'deque push/pop':<24} {base:8.3f} {1.0:11.1f}")
+def main(messages: int = 200_000, repeat: int = 5) -> None:
+    """Print the per-message cost (us) of each case and its ratio to the deque baseline.
+
+    The baseline is re-measured alternately with each case (best of ``repeat`` each), so that a
+    busy machine slows both alike and the ratio stays meaningful.
+    """
+    print(f"{'case':<24} {'us/msg':>8} {'baseline':>9} {'ratio':>6}")
     for name, text in CASES.items():
-        cost = min(_link(text, messages) for _ in range(repeat)) / messages * 1e6
-        print(f"{name:<24} {cost:8.3f} {cost / base:11.1f}   [{text or 'clear'}]")
+        base, cost = math.inf, math.inf
+        for _ in range(repeat):
+            base = min(base, _baseline(messages))
+            cost = min(cost, _link(text, messages))
+        b, c = base / messages * 1e6, cost / messages * 1e6
+        print(f"{name:<24} {c:8.3f} {b:9.3f} {c / b:6.1f}   [{text or 'clear'}]")
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--messages", type=int, default=200_000)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     a = ap.parse_args()
     main(messages=a.messages, repeat=a.repeat)
