@@ -30,7 +30,7 @@ import pytest
 from scipy import integrate, special, stats
 
 from netem import Delivery, Link, parse_link_spec
-from netem.models import BlockRandom, CorrelatedNormal, TcCorrelatedUniform
+from netem.models import BlockRandom, CorrelatedBernoulli, CorrelatedNormal, FourStateMarkov, GilbertElliott, TcCorrelatedUniform
 
 N = 200_000  # messages per statistical case (>= 1e5)
 DT = 0.01  # s between sends
@@ -234,6 +234,32 @@ def test_four_state_defaults_are_bernoulli() -> None:
     assert abs(L.mean() - p) < K * math.sqrt(p * (1 - p) / N)
     v = p**2 * (1 - p**2) + 2 * (p**3 - p**4)  # as in test_uncorrelated_loss_has_no_runs
     assert abs(np.mean(L[:-1] & L[1:]) - p * p) < K * math.sqrt(v / (N - 1))
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda r: CorrelatedBernoulli(probability=0.1, correlation=0.6, rng=r),
+        lambda r: GilbertElliott(p=0.02, r=0.2, one_minus_h=0.7, one_minus_k=0.01, rng=r),
+        lambda r: FourStateMarkov(p13=0.02, p31=0.3, p32=0.1, p23=0.2, p14=0.01, rng=r),
+    ],
+    ids=["correlated-bernoulli", "gemodel", "4-state"],
+)
+def test_next_probability_predicts_the_next_loss(make) -> None:
+    # q_k = next_probability() before step k is P(L_k = 1 | past), so M = sum (L_k - q_k) is a martingale
+    # with var(M) = E sum q_k (1 - q_k): |M| < 5 sqrt(sum q_k (1 - q_k)). Conditioned on the runs (q_k large
+    # inside bursts), this is far sharper than comparing with the stationary rate.
+    model = make(np.random.default_rng(17))
+    step = model.draw if isinstance(model, CorrelatedBernoulli) else model.lost
+    q = np.empty(N)
+    L = np.empty(N, dtype=bool)
+    for k in range(N):
+        q[k] = model.next_probability()
+        L[k] = step()
+    assert abs((L - q).sum()) < K * math.sqrt(np.sum(q * (1 - q)))
+    # power: q varies with the state, and inside runs it predicts far better than the mean rate
+    assert q.std() > 0.05
+    assert abs((L[q > 0.3] - L.mean()).sum()) > 10 * math.sqrt(np.sum(q[q > 0.3] * (1 - q[q > 0.3])))
 
 
 # --------------------------------------------------------------------------- delay distributions
