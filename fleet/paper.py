@@ -328,8 +328,11 @@ def evaluate_claims(table: dict[str, dict[str, dict]], *, reference: str = "shar
 def claims_markdown(claims: list[Claim], *, reference: str) -> str:
     lines = [f"## The paper's claims vs this reproduction (reference: {reference})", "",
              "| claim | verdict | criterion | evidence |", "|---|---|---|---|"]
+    def cell(x: str) -> str:  # a literal "|" (as in |e|) would end the cell
+        return x.replace("|", "\\|")
+
     for c in claims:
-        lines.append(f"| {c.paper} | **{c.verdict}** | {c.criterion} | {c.evidence} |")
+        lines.append(f"| {cell(c.paper)} | **{c.verdict}** | {cell(c.criterion)} | {cell(c.evidence)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -349,10 +352,10 @@ TABLE_COLS = (
 )
 
 
-def metrics_markdown(table: dict[str, dict[str, dict]], *, scenario: str, reference: str, t_end: float | None) -> str:
+def metrics_markdown(table: dict[str, dict[str, dict]], *, scenario: str, reference: str, t_end: float) -> str:
     names = {"blc": "BLC", "lc": "LC", "lsmc": "LSMC"}
     out = [f"# Paper reproduction: metrics", "",
-           f"Scenario `{scenario}`, reference `{reference}`, t_end {t_end if t_end is not None else 'scenario'} s. "
+           f"Scenario `{scenario}`, reference `{reference}`, t_end {t_end:g} s. "
            "All from the true states; rms values over the last 5 s; convergence time = first t after which "
            "the stacked true abs(e) stays below 0.02; TV = total variation of tau summed over vessels and components.", ""]
     head = "| case | controller | " + " | ".join(c[1] for c in TABLE_COLS) + " |"
@@ -487,7 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     table = {case: {c: r.metrics for c, r in per.items()} for case, per in results.items()}
     (out / "metrics.json").write_text(json.dumps(table, indent=2) + "\n")
     claims = evaluate_claims(table, reference=reference)
-    md = metrics_markdown(table, scenario=args.scenario, reference=reference, t_end=args.t_end)
+    md = metrics_markdown(table, scenario=args.scenario, reference=reference,
+                          t_end=args.t_end if args.t_end is not None else sc.file.t_end)
     cmd = claims_markdown(claims, reference=reference) if claims else ""
     crit = (
         "\nCriteria constants: "
