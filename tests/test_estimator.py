@@ -179,3 +179,29 @@ def test_blc_shunting_state_stays_in_bounds(paper_run, paper_scenario, case):
     assert np.all(res.vartheta >= -c.d) and np.all(res.vartheta <= c.b)
     assert np.abs(res.vartheta).max() > 0.0  # the filter is really driven
     assert np.all(res.theta[:, :, 3::4] >= paper_scenario.file.estimator.gain_floor)
+
+
+@pytest.mark.xfail(strict=True, reason="agents/controllers.py _agent_step (s[42:48] = tau, used by regressor_rows for "
+                   "the next estimator step): the estimator's Psi uses the COMMANDED tau, while the plant applies "
+                   "saturate(tau, tau_max) (fleet/engine.py); the docstrings of agents/estimator.py and "
+                   "agents/controllers.py say 'applied tau'. With a finite tau_max the regression model is wrong "
+                   "on every saturated sample.")
+def test_estimator_regressor_uses_the_applied_input_under_saturation(paper_text):
+    from agents.regressor import regressor_rows
+    from fleet.engine import simulate
+    from fleet.scenario import configure, parse_scenario
+    from plant.integrate import saturate
+
+    tau_max = 3000.0
+    sc = parse_scenario(paper_text.replace("mass = 25.0", f"mass = 25.0\ntau_max = {tau_max}", 1), source="sat.toml")
+    run = configure(sc, controller="lc", t_end=0.2)
+    res = simulate(run, record_theta=True)
+    g = run.gains[0]
+    ks = [k for k in range(1, res.steps) if np.abs(res.tau[k - 1]).max() > tau_max]
+    assert ks, "the input never saturates: the test would be vacuous"
+    for k in ks[:20]:
+        applied = saturate(res.tau[k - 1], np.full(run.n, tau_max))
+        for i in range(run.n):
+            phi = regressor_rows(res.nu[k - 1, i], applied[i])
+            vh, th = estimator_step(res.v_hat[k - 1, i], res.theta[k - 1, i], phi, res.nu[k, i], g[0:6], g[6:12], run.h, g[28])
+            np.testing.assert_allclose(th, res.theta[k, i], rtol=1e-12, atol=1e-15)
