@@ -1,0 +1,180 @@
+"""Process-level fault tests of `fleet run`: a killed agent, and clean stops (no orphan, port freed).
+
+- SIGKILL of agent 3 mid-run (lockstep, long t_end): its liveliness token goes within 1 s, the
+  lockstep barrier resumes within 1 s (so both the plant and the netem node noticed: each of them
+  otherwise waits for agent 3 forever), the plant stops publishing vessel 3's state, the run reaches
+  its end for the others, vessel 3 gets zero thrust from then on, and --json reports dead_agents [3];
+- SIGINT (realtime, mid-run; and a realtime --forever demo) and SIGTERM (lockstep, mid-run) of the
+  launcher: it exits promptly, no process with the run id in its command line is left, and the
+  router port is free again.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import numpy as np
+import psutil
+import pytest
+
+from helpers_proc import PAPER, fleet_run, load_trace, port_is_free, procs_with, wait_until, zenoh_client
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+
+
+class Watch:
+    """Our own zenoh client on the run: liveliness events and the newest state step per vessel."""
+
+    def __init__(self, session, run_id: str) -> None:
+        import zenoh
+
+        from fleet import keys, wire
+
+        self.zenoh = zenoh
+        self.lock = threading.Lock()
+        self.alive_events: list[tuple[float, str, str]] = []  # (monotonic, kind, key)
+        self.state: dict[int, list[tuple[float, int]]] = {}  # vessel -> [(monotonic, step)]
+        self.dec = wire.Decoder(wire.VesselState)
+        self.sub_alive = session.liveliness().declare_subscriber(keys.all_liveliness(run=run_id), self._on_alive,
+                                                                 history=True)
+        self.sub_state = session.declare_subscriber(keys.all_vessels(run=run_id, leaf="state"), self._on_state)
+
+    def _on_alive(self, sample) -> None:
+        kind = "put" if sample.kind == self.zenoh.SampleKind.PUT else "delete"
+        with self.lock:
+            self.alive_events.append((time.monotonic(), kind, str(sample.key_expr)))
+
+    def _on_state(self, sample) -> None:
+        now = time.monotonic()
+        payload = sample.payload.to_bytes()
+        with self.lock:  # the decoder is used under the lock only
+            m = self.dec.decode(payload)
+            if m is not None:
+                self.state.setdefault(m.vessel, []).append((now, m.step))
+
+    def deleted(self, key_suffix: str) -> float | None:
+        with self.lock:
+            for t, kind, key in self.alive_events:
+                if kind == "delete" and key.endswith(key_suffix):
+                    return t
+        return None
+
+    def newest_step(self, vessel: int) -> int:
+        with self.lock:
+            s = self.state.get(vessel)
+            return s[-1][1] if s else -1
+
+    def states(self, vessel: int) -> list[tuple[float, int]]:
+        with self.lock:
+            return list(self.state.get(vessel, []))
+
+
+def test_sigkill_agent_mid_run(tmp_path):
+    t_end, rate = 8.0, 100
+    args = [str(PAPER), "--t-end", str(t_end), "--control-rate", str(rate), "--seed", "7", "--json",
+            "--trace", str(tmp_path / "run.npz")]
+    with fleet_run(args, tmp_path, tag="kill") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: w.newest_step(1) >= 100, timeout=60, what="sim time 1 s")
+            victim = fr.node("agent", "--id", "3")
+            assert victim.is_running()
+            k_kill = w.newest_step(1)
+            t_kill = time.monotonic()
+            victim.send_signal(signal.SIGKILL)
+            # the token disappears (the process's socket closed)
+            t_gone = wait_until(lambda: w.deleted("/alive/agent/3"), timeout=5, interval=0.005,
+                                what="agent 3's liveliness token to go")
+            # the barrier goes on: for step k_kill + 3 both netem (pose of 3 missing) and the plant
+            # (tau of 3 missing) must have dropped agent 3
+            wait_until(lambda: w.newest_step(1) >= k_kill + 3, timeout=5, interval=0.005,
+                       what="the lockstep barrier to resume without agent 3")
+            t_resume = min(t for t, k in w.states(1) if k >= k_kill + 3)
+            assert t_gone - t_kill < 1.0, f"token gone after {t_gone - t_kill:.3f} s"
+            assert t_resume - t_kill < 1.0, f"barrier resumed after {t_resume - t_kill:.3f} s"
+            rc = fr.wait(timeout=150)
+            last3 = max(k for _, k in w.states(3))
+            first1 = w.states(1)
+        leftover = [p.cmdline() for p in procs_with(fr.run_id)]  # before the fixture's cleanup
+    assert rc == 0, fr.diagnostics()
+    print(f"\nSIGKILL agent 3 at step {k_kill}: token gone {1e3 * (t_gone - t_kill):.1f} ms, "
+          f"barrier past step {k_kill + 3} {1e3 * (t_resume - t_kill):.1f} ms after the kill")
+    rep = fr.json()
+    assert rep["dead_agents"] == [3], rep["dead_agents"]
+    assert not rep["diverged"]
+    steps = int(round(t_end * rate))
+    assert max(k for _, k in first1) == steps - 1, "the run went on to its end for the others"
+    assert last3 <= k_kill + 3, f"the plant still published vessel 3's state at step {last3}"
+    tr = load_trace(tmp_path / "run.npz")
+    assert tr["t"].shape[0] == steps
+    tau = tr["tau"]
+    after = k_kill + 3
+    assert np.all(tau[after:, 2] == 0.0), "the dead vessel gets zero thrust"
+    assert np.all(np.isfinite(tr["eta"][:, 2])), "and drifts"
+    for i in (0, 1, 3):
+        assert np.count_nonzero(np.abs(tau[after:, i]).sum(axis=1)) > 0.9 * (steps - after), f"vessel {i + 1}"
+    assert leftover == [], f"processes left after the end of the run: {leftover}"
+
+
+def _assert_clean_exit(fr, sig: int, *, budget_s: float) -> None:
+    pids = {p.pid for p in fr.nodes()}
+    assert len(pids) == 7, [p.cmdline() for p in fr.nodes()]  # router, netem, 4 agents, plant
+    t0 = time.monotonic()
+    fr.proc.send_signal(sig)
+    rc = fr.wait(timeout=30)
+    dt = time.monotonic() - t0
+    print(f"\n{signal.Signals(sig).name}: launcher exited {rc} after {1e3 * dt:.0f} ms")
+    assert rc != 0, "a stopped run is not a success"  # 130 by convention
+    assert dt < budget_s, f"{signal.Signals(sig).name}: took {dt:.1f} s"
+    left = [p for p in map(_proc, pids) if p is not None]
+    assert left == [], f"node processes left behind: {[p.cmdline() for p in left]}"
+    assert procs_with(fr.run_id) == [], "a process with the run id in its command line survived"
+    wait_until(lambda: port_is_free(fr.port), timeout=2, what=f"port {fr.port} to be free")
+    assert "fleet run: stopped" in fr.stderr()
+
+
+def _proc(pid: int):
+    try:
+        p = psutil.Process(pid)
+        return None if p.status() == psutil.STATUS_ZOMBIE else p
+    except psutil.NoSuchProcess:
+        return None
+
+
+def test_sigint_realtime_mid_run_leaves_nothing(tmp_path):
+    args = [str(PAPER), "--mode", "realtime", "--control-rate", "100", "--t-end", "60", "--json"]
+    with fleet_run(args, tmp_path, tag="sigint") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: w.newest_step(1) >= 50, timeout=30, what="the realtime run to go")
+        _assert_clean_exit(fr, signal.SIGINT, budget_s=10.0)
+        assert "Traceback" not in fr.stderr(), fr.stderr()
+
+
+@pytest.mark.xfail(strict=True, reason="--forever: plant/node.py records nothing (cap = 0), so the launcher's "
+                   "_report -> fleet/metrics.py error_series reshape(0, -1) raises ValueError: traceback, exit 1")
+def test_sigint_realtime_forever_stops_cleanly(tmp_path):
+    """Ctrl-C is the normal end of a `--forever` demo: no traceback, exit code 130, nothing left."""
+    args = [str(PAPER), "--mode", "realtime", "--control-rate", "100", "--forever", "--json"]
+    with fleet_run(args, tmp_path, tag="forever") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: w.newest_step(1) >= 50, timeout=30, what="the realtime run to go")
+        _assert_clean_exit(fr, signal.SIGINT, budget_s=10.0)
+        assert "Traceback" not in fr.stderr(), fr.stderr()[-1500:]
+        assert fr.proc.returncode == 130
+
+
+def test_sigterm_lockstep_mid_run_leaves_nothing(tmp_path):
+    args = [str(PAPER), "--t-end", "60", "--control-rate", "100", "--json"]
+    with fleet_run(args, tmp_path, tag="sigterm") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: w.newest_step(1) >= 50, timeout=30, what="the lockstep run to go")
+        _assert_clean_exit(fr, signal.SIGTERM, budget_s=10.0)
