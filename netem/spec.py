@@ -365,9 +365,14 @@ class LinkSpec:
                 raise SpecError(f"{name}: expected an integer (bytes), got {v!r}")
         if self.cell_size < 0:
             raise SpecError(f"cell_size: expected an integer >= 0 (bytes), got {self.cell_size!r}")
+        if self.rate_bit_s is None and (self.packet_overhead or self.cell_size or self.cell_overhead):
+            raise SpecError("packet_overhead, cell_size, cell_overhead: they apply to a rate limit, set rate_bit_s too")
         for name in ("fifo", "cut"):
             if not isinstance(getattr(self, name), bool):
                 raise SpecError(f"{name}: expected a bool, got {getattr(self, name)!r}")
+
+    def __str__(self) -> str:
+        return format_link_spec(self) or "clear"
 
     @property
     def is_ideal(self) -> bool:
@@ -654,8 +659,6 @@ def format_link_spec(spec: LinkSpec) -> str:
                 out.append(str(spec.cell_size))
                 if spec.cell_overhead:
                     out.append(str(spec.cell_overhead))
-    elif spec.packet_overhead or spec.cell_size or spec.cell_overhead:
-        raise SpecError("packet_overhead, cell_size and cell_overhead need a rate (rate_bit_s) to be written")
     if spec.fifo:
         out.append("fifo")
     if spec.cut:

@@ -151,7 +151,7 @@ def test_state_loss_outgoing_probabilities_must_sum_to_at_most_one() -> None:
     "kw, field",
     [({"delay_s": -1.0}, "delay_s"), ({"jitter_s": math.nan}, "jitter_s"), ({"duplicate_prob": 1.5}, "duplicate_prob"),
      ({"reorder_gap": 0}, "reorder_gap"), ({"rate_bit_s": 0.0}, "rate_bit_s"), ({"distribution": "cauchy"}, "distribution"),
-     ({"reorder_prob": 0.1}, "reorder"), ({"cell_size": -1}, "cell_size")],
+     ({"reorder_prob": 0.1}, "reorder"), ({"cell_size": -1}, "cell_size"), ({"packet_overhead": 8}, "rate_bit_s")],
 )
 def test_linkspec_validates_fields(kw: dict, field: str) -> None:
     with pytest.raises(ValueError, match=field):
@@ -213,6 +213,7 @@ def test_format_is_readable() -> None:
     assert format_link_spec(s) == "delay 50ms 10ms 25% distribution pareto loss random 5% duplicate 1% rate 1mbit"
     assert format_link_spec(parse_link_spec("loss gemodel 1% 99%")) == "loss gemodel 1%"  # default r omitted
     assert format_link_spec(parse_link_spec("loss state 1% 99% 0% 100% 0%")) == "loss state 1%"
+    assert str(parse_link_spec("delay 0.1s cut")) == "delay 100ms cut" and str(LinkSpec()) == "clear"
 
 
 @settings(max_examples=100, deadline=None)
