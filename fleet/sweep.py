@@ -530,24 +530,32 @@ def _run_pool(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None],
                 suspects.extend(inflight.values())
                 inflight.clear()
                 ex.shutdown(wait=True, cancel_futures=True)
-                for t in suspects:  # each alone, so the one that kills its process is known
-                    emit(t, _run_isolated(t, fn))
+                for t, row in _run_isolated(suspects, fn):  # one at a time: the killer is known
+                    emit(t, row)
                 suspects.clear()
                 ex = _pool(jobs)
     finally:
         ex.shutdown(wait=False, cancel_futures=True)
 
 
-def _run_isolated(task: dict, fn: TaskFn) -> dict:
+def _run_isolated(tasks: list[dict], fn: TaskFn):
+    """Run tasks one after another in a single worker process (a fresh one after each death)."""
     from concurrent.futures.process import BrokenProcessPool
 
-    with _pool(1) as ex:
-        try:
-            return ex.submit(fn, task).result()
-        except BrokenProcessPool:
-            return _crash_row(task, "the worker process died while running this task (segfault, os._exit or OOM)")
-        except Exception as exc:  # noqa: BLE001
-            return _crash_row(task, _error_text(exc))
+    ex = _pool(1)
+    try:
+        for t in tasks:
+            try:
+                row = ex.submit(fn, t).result()
+            except BrokenProcessPool:
+                row = _crash_row(t, "the worker process died while running this task (segfault, os._exit or OOM)")
+                ex.shutdown(wait=True)
+                ex = _pool(1)
+            except Exception as exc:  # noqa: BLE001
+                row = _crash_row(t, _error_text(exc))
+            yield t, row
+    finally:
+        ex.shutdown(wait=True)
 
 
 def _run_dask(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None], address: str) -> None:
@@ -560,7 +568,7 @@ def _run_dask(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None],
         for t in tasks:
             key = "fleet-sweep-" + hashlib.sha1(f"{t['id']}|{time.time_ns()}".encode()).hexdigest()[:16]
             futs[client.submit(fn, t, key=key, pure=False)] = t
-        for f in as_completed(list(futs)):
+        for f in as_completed(list(futs), loop=client.loop):
             t = futs[f]
             try:
                 row = f.result()
@@ -661,8 +669,7 @@ def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: 
                                 layout="constrained")
         im = None
         for ax, c, mat in zip(axs[0], controllers, mats):
-            cm = plt.get_cmap(cmap).copy()
-            cm.set_bad("0.85")
+            cm = plt.get_cmap(cmap).with_extremes(bad="0.85")
             im = ax.imshow(np.ma.masked_invalid(mat), origin="lower", aspect="auto", cmap=cm, norm=norm)
             for iy in range(mat.shape[0]):
                 for ix in range(mat.shape[1]):
