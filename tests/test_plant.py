@@ -274,7 +274,7 @@ def test_noise_streams_are_seeded_per_vessel_and_scaled():
     assert np.all(np.abs(a.mean(axis=0)) < 5 * sigma / math.sqrt(a.shape[0]))
 
 
-def test_zero_sigma_gives_zeros_without_consuming_the_stream():
+def test_zero_sigma_gives_zeros():
     nz = SensorNoise(sigma=np.zeros(12), seed=1, vessel=1)
     assert not nz.enabled
     assert np.array_equal(nz.draw(rows=7), np.zeros((7, 12)))
