@@ -96,12 +96,12 @@ def hull_mesh(length: float = 2.0) -> trimesh.Trimesh:
     body = _to_x(trimesh.creation.cylinder(radius=r, height=body_len, sections=24))
     # nose: a half ellipsoid (sphere scaled along x)
     nose = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
-    nose.vertices = nose.vertices[:, :] * [0.2 * length, r, r]
+    nose.vertices = nose.vertices[:, :] * [0.22 * length, r, r]
     keep = nose.vertices[:, 0] >= -1e-9
     nose.update_vertices(keep)
     nose.apply_translation([body_len / 2, 0, 0])
     # tail: a cone pointing backwards
-    tail = trimesh.creation.cone(radius=r, height=0.22 * length, sections=24)
+    tail = trimesh.creation.cone(radius=r, height=0.18 * length, sections=24)
     tail.apply_transform(trimesh.transformations.rotation_matrix(-math.pi / 2, [0, 1, 0]))
     tail.apply_translation([-body_len / 2, 0, 0])
     mesh = trimesh.util.concatenate([body, nose, tail])
