@@ -37,7 +37,7 @@ def test_hull_points_forward_and_has_fins():
     assert hi[0] - lo[0] == pytest.approx(2.0, rel=0.05)  # ~length along body x
     assert hi[0] > -lo[0]  # the rounded nose (longer than the tail cone) is at +x
     assert hi[1] - lo[1] < 0.5
-    assert fins.bounds[1][0] < 0  # fins at the tail
+    assert fins.bounds[0][0] < -0.6  # fins at the tail
     assert fins.bounds[0][2] < lo[2]  # sail above the hull (body z is down)
 
 
