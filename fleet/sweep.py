@@ -17,9 +17,11 @@ written without one; several --grid options form the cartesian product):
   stale=hold,predict,drop -> the agents' stale-neighbour policy (overrides the scenario's [stale]
                         policy for every agent; its timeout stays; in-process engine only)
 
-`--netem WORDS` adds fixed words to every cell ("distribution normal"). The cell's words are the
-DEFAULT of the fleet spec; a scenario [netem] table keeps its per-link overrides (which replace the
-default on their links, see `netem.spec`). Every cell is validated before anything runs.
+`--netem WORDS` adds fixed words to every cell ("distribution normal"). A cell's words become the
+default of every link (replacing a scenario [netem] default); the scenario's per-link overrides are
+kept (appended as clauses, they replace the default on their links, see `netem.spec`), so the row's
+netem text is exactly what both engines get as `--netem`. A cell without netem words runs with the
+scenario's [netem] table as it is. Every cell is validated before anything runs.
 
 One task = one cell x controller x seed (seed s = BASE + s, s = 0..seeds-1, BASE = --seed or the
 scenario's seed). A task is a pure function of (scenario text, cell, controller, seed, options)
@@ -178,31 +180,33 @@ def task_id(*, cell: dict[str, str], controller: str, seed: int) -> str:
 # one task
 
 
-def _merge_spec(base, extra):
-    """The scenario's fleet spec with the cell's words as the new default (overrides kept)."""
-    if hasattr(base, "merged"):  # netem.spec's own merge, if it has one (what the nodes use)
-        return base.merged(extra)
-    from netem.spec import NetemSpec
-
-    links = dict(base.links)
-    links.update(extra.links)
-    return NetemSpec(default=extra.default, links=links)
-
-
 def fleet_spec(run, text: str):
-    """The fleet link model of a task: scenario [netem] table and the cell's words (None = ideal)."""
-    from netem.spec import NetemSpec, parse_netem_spec
+    """The fleet link model of a task (None = ideal): `fleet sim`/`fleet run`'s own rule, i.e. the
+    --netem text replaces the scenario's [netem] table, an empty text keeps it."""
+    from fleet.cli import netem_from_args
 
-    f = run.scenario.file.netem
-    if not (f.default or f.links or text):
-        return None
-    spec = None
-    if f.default or f.links:
-        spec = NetemSpec.from_toml_dict({"default": f.default, "links": dict(f.links)})
-    if text:
-        extra = parse_netem_spec(text)
-        spec = extra if spec is None else _merge_spec(spec, extra)
-    return spec
+    return netem_from_args(run, text or None)
+
+
+def scenario_overrides(sc) -> str:
+    """The scenario's per-link [netem] overrides as clauses ("2->3: cut; ..."), "" if none."""
+    f = sc.file.netem
+    if not f.links:
+        return ""
+    from netem.spec import NetemSpec, format_link_spec
+
+    spec = NetemSpec.from_toml_dict({"default": f.default, "links": dict(f.links)})
+    return "; ".join(f"{i}->{j}: {format_link_spec(ls) or 'clear'}" for (i, j), ls in spec.links.items())
+
+
+def task_netem(sc, cell: dict[str, str], base: str = "") -> str:
+    """The --netem text of a cell: its words as the default of every link, then the scenario's
+    per-link overrides (kept); "" (the scenario's own table) for a cell without netem words."""
+    words = cell_words(cell, base)
+    if not words:
+        return ""
+    ov = scenario_overrides(sc)
+    return f"*: {words}; {ov}" if ov else words
 
 
 def _base_row(task: dict) -> dict:
@@ -345,6 +349,8 @@ def run_lockstep(task: dict) -> dict:
                     out, errtext = proc.communicate()
                 err = f"timeout after {timeout:.0f} s"
                 break
+            if proc.returncode in (130, -2):  # Ctrl-C reached the launcher too: the sweep is being stopped
+                raise KeyboardInterrupt
             m = _last_json(out)
             if proc.returncode == 0 and m is not None:
                 row["status"] = "diverged" if m.get("diverged") else "ok"
@@ -816,7 +822,7 @@ def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
     base_seed = run0.seed
     cells = cells_of(cfg.axes)
     for cell in cells:
-        words = cell_words(cell, cfg.netem)
+        words = task_netem(sc, cell, cfg.netem)
         try:
             fleet_spec(run0, words)
         except (SpecError, ValueError) as exc:
@@ -824,7 +830,7 @@ def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
             raise SweepError(f"--grid cell {where}: netem words {words!r}: {exc}") from None
     tasks = []
     for cell in cells:
-        words = cell_words(cell, cfg.netem)
+        words = task_netem(sc, cell, cfg.netem)
         for c in cfg.controllers:
             for s in range(cfg.seeds):
                 seed = base_seed + s

@@ -313,3 +313,48 @@ def test_dask_cluster_gives_the_local_results_and_resumes(local_sweep, tmp_path)
     assert lines[:3] == kept and len(lines) == N_TASKS
     assert by_task(rows_of(out)) == by_task(rows_of(local_sweep))
     assert json.loads((out / "summary.json").read_text())["counts"]["ok"] == N_TASKS
+
+
+def test_scenario_link_overrides_are_kept_in_every_cell(tmp_path):
+    text = PAPER_TOML.read_text().replace("[trajectory]", '[netem]\ndefault = "delay 10ms"\n[netem.links]\n"2->3" = "cut"\n\n[trajectory]', 1)
+    scen = tmp_path / "cut.toml"
+    scen.write_text(text)
+    out = tmp_path / "ov"
+    assert sweep.main([str(scen), "--grid", "loss=0,10%", "--t-end", "1", "--control-rate", "100", "--no-progress",
+                       "--no-plots", "--out", str(out)]) == 0
+    rows = {r["loss"]: r for r in rows_of(out)}
+    assert rows["0%"]["netem"] == "*: loss 0%; 2->3: cut"  # the cell's words replace the default "delay 10ms"
+    assert rows["0%"]["dropped"] == 100 and rows["0%"]["sent"] == 600  # 2->3 cut: its 100 poses lost
+    assert rows["10%"]["dropped"] > 100
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_sweep_and_a_rerun_completes_it(tmp_path):
+    """SIGINT to a running `fleet sweep`: exit 130 with whole rows only; the same command finishes the rest."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "intr"
+    argv = [sys.executable, "-m", "fleet.cli", "sweep", *_with_t_end(sweep_argv(out), "6")]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    jl = out / sweep.RESULTS_JSONL
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not jl.exists() or len(jl.read_bytes().splitlines()) < 2):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "resume" in err
+    done = rows_of(out)
+    assert 2 <= len(done) < N_TASKS and all(r["status"] == "ok" for r in done)
+    assert sweep.main(_with_t_end(sweep_argv(out), "6")) == 0
+    rows = rows_of(out)
+    assert len(rows) == N_TASKS and len({r["task"] for r in rows}) == N_TASKS
+
+
+def _with_t_end(argv: list[str], t_end: str) -> list[str]:
+    argv = list(argv)
+    argv[argv.index("--t-end") + 1] = t_end
+    return argv
