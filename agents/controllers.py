@@ -10,7 +10,9 @@ bit. Per agent i at sample k (period h):
      where Psi(nu, tau) theta = f_hat(nu) + Bbar tau, i.e. f_hat = -(Cbar nu + Dbar nu + Gbar).
 
 State per agent (STATE_SIZE floats): see the *_SLICE constants. Gains per agent (GAIN_SIZE floats):
-[L (6), P (6), K1 (6), K2 (6), a, b, d, sat width, gain floor, law, dvd mode, dvd filter tau (s)].
+[L (6), P (6), K1 (6), K2 (6), a, b, d, sat width, gain floor, law, dvd mode, dvd filter tau (s),
+tau_max (the vessel's own actuator limit, N / N m: the command is clipped to it, so the estimator's
+regressor uses the input the plant really applies)].
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ STARTED = 48
 PREV_VD = slice(49, 55)
 DVD_FILT = slice(55, 61)
 STATE_SIZE = 61
-GAIN_SIZE = 32
+GAIN_SIZE = 33
 #: per-agent diagnostics returned by controller_step: e (6), z (6), v^d (6)
 DIAG_SIZE = 18
 
@@ -54,6 +56,7 @@ def pack_gains(
     gain_floor: float = 0.002,
     dvd: str = "analytic",
     dvd_tau: float = 0.01,
+    tau_max: float = float("inf"),
 ) -> np.ndarray:
     """One agent's gain row (GAIN_SIZE,). Units: L (1/s), P (-), K1 (1/s), K2 (1/s^2 or per unit of s),
     shunting a (1/s), b and d (bounds), sat width (m/s), floor (1/kg), dvd_tau (s)."""
@@ -68,6 +71,7 @@ def pack_gains(
     g[29] = LAWS[law]
     g[30] = DVD_MODES[dvd]
     g[31] = dvd_tau
+    g[32] = tau_max
     return g
 
 
@@ -135,6 +139,11 @@ def _agent_step(
     for k in range(6):
         f_hat = theta[4 * k] * phi[k, 0] + theta[4 * k + 1] * phi[k, 1] + theta[4 * k + 2] * phi[k, 2]
         tau[k] = (vd_dot[k] - f_hat - k2[k] * rob[k]) / theta[4 * k + 3]
+        lim = gains[32]
+        if tau[k] > lim:
+            tau[k] = lim
+        elif tau[k] < -lim:
+            tau[k] = -lim
     s[36:42] = nu
     s[42:48] = tau
     s[STARTED] = 1.0

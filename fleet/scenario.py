@@ -211,9 +211,9 @@ def _vec(src: str, field: str, values, n: int, *, positive: bool = False, nonneg
     if not np.all(np.isfinite(arr)):
         raise _err(src, field, "values must be finite")
     if positive and np.any(arr <= 0):
-        raise _err(src, field, f"every value must be > 0 (positive definite), got {list(arr)}")
+        raise _err(src, field, f"every value must be > 0 (positive definite), got {arr.tolist()}")
     if nonneg and np.any(arr < 0):
-        raise _err(src, field, f"every value must be >= 0, got {list(arr)}")
+        raise _err(src, field, f"every value must be >= 0, got {arr.tolist()}")
     return arr
 
 
@@ -244,6 +244,18 @@ def parse_scenario(text: str, *, source: str = "<scenario>") -> Scenario:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    for table, typ in (("controller", ControllerTable), ("cases", CaseTable)):
+        entries = raw.get(table)
+        if isinstance(entries, dict):  # name the entry: msgspec reports dict values as `table[...]`
+            for name, value in entries.items():
+                try:
+                    msgspec.convert(value, typ)
+                except msgspec.ValidationError as exc:
+                    msg = str(exc)
+                    what, _, where = msg.partition(" - at `$")
+                    where = where.rstrip("`").lstrip(".")
+                    path = f"{table}.{name}" + (f".{where}" if where and not where.startswith("[") else where)
+                    raise ScenarioError(f"{source}: {path}: {what}") from None
     try:
         f = msgspec.convert(raw, ScenarioFile)
     except msgspec.ValidationError as exc:
@@ -352,7 +364,7 @@ def parse_scenario(text: str, *, source: str = "<scenario>") -> Scenario:
             for nm in ("sigma_eta", "sigma_nu"):
                 val = getattr(case.noise, nm)
                 arr = np.full(6, val) if isinstance(val, (int, float)) else np.asarray(val, float)
-                _vec(src, f"cases.{cname}.noise.{nm}", list(arr), 6, nonneg=True)
+                _vec(src, f"cases.{cname}.noise.{nm}", arr.tolist(), 6, nonneg=True)
     if not f.stale.timeout > 0:
         raise _err(src, "stale.timeout", "must be > 0")
     for key in f.stale.per_agent:
@@ -482,11 +494,11 @@ def configure(
         phz = chz * max(1, math.ceil(ratio))  # keep the plant at least as fast, an integer multiple
     c = sc.file.controller[controller]
     e = sc.file.estimator
-    g = pack_gains(
+    gains = np.array([pack_gains(
         l_gain=np.asarray(e.L), p_gain=np.asarray(e.P), k1=np.asarray(c.K1), k2=np.asarray(c.K2), law=controller,
         shunt_a=c.a, shunt_b=c.b, shunt_d=c.d, sat_width=c.sat_width, gain_floor=e.gain_floor, dvd=c.dvd,
-        dvd_tau=c.dvd_tau,
-    )
+        dvd_tau=c.dvd_tau, tau_max=v.tau_max,
+    ) for v in sc.vessels])
     theta0 = np.full(24, e.theta0_other)
     theta0[3::4] = e.theta0_gain
     n = sc.n
@@ -520,7 +532,7 @@ def configure(
     return RunSpec(
         scenario=sc, controller=controller, case=case, reference=ref, t_end=t_end, control_hz=chz, plant_hz=phz,
         seed=sc.file.seed if seed is None else int(seed),
-        gains=np.repeat(g[None], n, axis=0), state0=np.repeat(initial_state(theta0=theta0)[None], n, axis=0),
+        gains=gains, state0=np.repeat(initial_state(theta0=theta0)[None], n, axis=0),
         plant=FleetPlantArrays.from_params(list(sc.vessels)), dist=dist, current=current, sigma=sigma,
         offsets=offsets, theta_star=np.array([v.theta_star for v in sc.vessels]),
     )

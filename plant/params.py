@@ -65,9 +65,9 @@ class VesselParams:
     def validate(self, *, where: str = "vessel") -> None:
         """Raise ValueError naming the field if M is not positive definite or D is negative."""
         if np.any(self.m_diag <= 0):
-            raise ValueError(f"{where}: mass/inertia minus added mass must be > 0 (M positive definite), got M = {self.m_diag}")
+            raise ValueError(f"{where}: mass/inertia minus added mass must be > 0 (M positive definite), got M = {self.m_diag.tolist()}")
         if np.any(self.d_diag < 0):
-            raise ValueError(f"{where}.damping: beta must be <= 0 (dissipative), got {self.damping}")
+            raise ValueError(f"{where}.damping: beta must be <= 0 (dissipative), got {list(self.damping)}")
         if not self.tau_max > 0:
             raise ValueError(f"{where}.tau_max: must be > 0, got {self.tau_max}")
 

@@ -181,11 +181,6 @@ def test_blc_shunting_state_stays_in_bounds(paper_run, paper_scenario, case):
     assert np.all(res.theta[:, :, 3::4] >= paper_scenario.file.estimator.gain_floor)
 
 
-@pytest.mark.xfail(strict=True, reason="agents/controllers.py _agent_step (s[42:48] = tau, used by regressor_rows for "
-                   "the next estimator step): the estimator's Psi uses the COMMANDED tau, while the plant applies "
-                   "saturate(tau, tau_max) (fleet/engine.py); the docstrings of agents/estimator.py and "
-                   "agents/controllers.py say 'applied tau'. With a finite tau_max the regression model is wrong "
-                   "on every saturated sample.")
 def test_estimator_regressor_uses_the_applied_input_under_saturation(paper_text):
     from agents.regressor import regressor_rows
     from fleet.engine import simulate
@@ -197,10 +192,13 @@ def test_estimator_regressor_uses_the_applied_input_under_saturation(paper_text)
     run = configure(sc, controller="lc", t_end=0.2)
     res = simulate(run, record_theta=True)
     g = run.gains[0]
-    ks = [k for k in range(1, res.steps) if np.abs(res.tau[k - 1]).max() > tau_max]
+    # the agent clips its command to its own actuator limit, so what it records is what the plant applies
+    assert np.abs(res.tau).max() <= tau_max
+    ks = [k for k in range(1, res.steps) if np.isclose(np.abs(res.tau[k - 1]).max(), tau_max)]
     assert ks, "the input never saturates: the test would be vacuous"
     for k in ks[:20]:
         applied = saturate(res.tau[k - 1], np.full(run.n, tau_max))
+        np.testing.assert_array_equal(applied, res.tau[k - 1])
         for i in range(run.n):
             phi = regressor_rows(res.nu[k - 1, i], applied[i])
             vh, th = estimator_step(res.v_hat[k - 1, i], res.theta[k - 1, i], phi, res.nu[k, i], g[0:6], g[6:12], run.h, g[28])

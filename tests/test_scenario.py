@@ -123,17 +123,12 @@ def test_configure_rejects_unknown_options(paper_scenario):
         configure(paper_scenario, t_end=0.0)
 
 
-@pytest.mark.xfail(strict=True, reason="fleet/scenario.py parse_scenario: a msgspec error inside a dict-valued "
-                   "table reports the path as `controller[...]`, so the message does not say which controller "
-                   "(here controller.lc) is missing K2")
 def test_missing_gain_names_the_controller(paper_text):
     msg = _error(_mod(paper_text, "K2 = [10.0, 10.0, 10.0, 5.0, 5.0, 5.0]\n", ""))
     assert "`K2`" in msg
     assert "controller.lc" in msg, msg
 
 
-@pytest.mark.xfail(strict=True, reason="fleet/scenario.py _vec: messages print list(arr), which under numpy 2 "
-                   "reads 'got [np.float64(25.0), np.float64(-25.0), ...]' instead of the values as written")
 def test_error_shows_plain_numbers(paper_text):
     msg = _error(_mod(paper_text, "K1 = [25.0, 25.0, 25.0, 5.0, 5.0, 5.0]", "K1 = [25.0, -25.0, 25.0, 5.0, 5.0, 5.0]"))
     assert "np.float64" not in msg, msg

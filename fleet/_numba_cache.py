@@ -1,0 +1,31 @@
+"""Point numba's on-disk cache at a directory keyed by the hash of the compiled sources.
+
+numba's `cache=True` invalidates a function's cache only when ITS file changes; a compiled caller in
+another file (the engine's loop inlines controller_step) keeps stale machine code after the callee
+changes. Keying the whole cache directory by the content of every module with compiled code avoids
+that. Imported first by every package that compiles code (fleet, agents, plant).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+_ROOT = Path(__file__).resolve().parents[1]
+_PACKAGES = ("agents", "plant", "fleet")
+
+
+def _configure() -> None:
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return
+    h = hashlib.sha256()
+    for pkg in _PACKAGES:
+        for f in sorted((_ROOT / pkg).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "fleet-numba"
+    os.environ["NUMBA_CACHE_DIR"] = str(base / h.hexdigest()[:16])
+
+
+_configure()
