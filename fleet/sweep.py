@@ -783,6 +783,9 @@ class SweepOutcome:
     interrupted: bool = False
 
 
+IDENTITY_KEYS = ("scenario_sha256", "axes", "t_end", "control_rate", "case", "reference", "base_seed", "netem")
+
+
 def _identity(cfg: SweepConfig, text: str, base_seed: int) -> dict:
     """What a resumed sweep must share with the one that wrote DIR (grid values may grow)."""
     return {
@@ -871,7 +874,7 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
     tasks, info = build_tasks(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    ident = _identity(cfg, tasks[0]["scenario_text"], info["base_seed"])
+    ident = {k: info[k] for k in IDENTITY_KEYS}  # resolved values: "--t-end 20" = the scenario's 20 s
     _check_identity(out, ident)
     config = {**info, "controllers": cfg.controllers, "seeds": cfg.seeds, "engine": cfg.engine,
               "grid": {a.name: list(a.values) for a in cfg.axes}, "cluster": cfg.cluster, "jobs": cfg.jobs}
