@@ -163,7 +163,7 @@ def _garbage_payloads() -> dict[str, list[bytes]]:
 class Spammer:
     """Publishes every garbage payload on the run's keys in a loop until stopped (its own thread)."""
 
-    def __init__(self, session, run_id: str) -> None:
+    def __init__(self, session, run_id: str, only: tuple[str, ...] | None = None) -> None:
         from fleet import keys
 
         g = _garbage_payloads()
@@ -176,6 +176,8 @@ class Spammer:
         self.targets += [(keys.formation(run=run_id), g["formation"]),
                          (keys.netem_config(run=run_id), g["netem/config"]),
                          (keys.command(run=run_id), g["command"])]
+        if only is not None:
+            self.targets = [(k, p) for k, p in self.targets if k.endswith(only)]
         self.pubs = [(session.declare_publisher(k), payloads) for k, payloads in self.targets]
         self.sent = 0
         self.rounds = 0
@@ -192,7 +194,7 @@ class Spammer:
                     self.sent += 1
                 i += 1
                 self.rounds += 1
-                self.stop.wait(0.01)
+                self.stop.wait(0.02)
         except BaseException as exc:  # noqa: BLE001 - reported by the test
             self.error = exc
 
@@ -231,6 +233,26 @@ def test_garbage_is_dropped_and_result_unchanged(runs, tmp_path):
     for log in sorted(fr.logdir().glob("*.log")):
         text = log.read_text(errors="replace")
         assert "Traceback" not in text, f"{log.name}:\n{text[-3000:]}"
+
+
+@pytest.mark.xfail(strict=True, reason="fleet/launcher.py _report: dropped_messages sums only the agents' telemetry; "
+                   "the plant's count (result.npz 'dropped') is ignored and the netem node publishes none")
+def test_garbage_counted_for_plant_and_netem(tmp_path):
+    """Garbage only on keys that the plant (tau, command) and the netem node (netem/config) read:
+    --json's dropped_messages must count it."""
+    from helpers_proc import zenoh_client
+
+    args = BASE + CASES["nominal"]
+    with fleet_run([str(PAPER), *args, "--json"], tmp_path, tag="ls-garb2") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s, Spammer(s, fr.run_id, only=("/tau", "/command", "/netem/config")) as sp:
+            rc = fr.wait(timeout=120)
+    assert rc == 0, fr.diagnostics()
+    assert sp.rounds >= 20
+    with np.load(fr.logdir() / "result.npz") as r:
+        plant_dropped = int(r["dropped"])
+    assert plant_dropped > 0
+    assert fr.json()["dropped_messages"] >= plant_dropped
 
 
 # ---- two runs on one machine -------------------------------------------------------------------------

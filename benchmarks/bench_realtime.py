@@ -1,0 +1,162 @@
+"""Realtime emulator load test: period jitter, missed deadlines and CPU per process for N agents.
+
+    .venv/bin/python benchmarks/bench_realtime.py [--agents 4 16 32] [--t-end 10] [--rate 100]
+
+For each N, a scenario is built programmatically (a temp TOML from scenarios/paper.toml with N
+vessels on a ring graph, b_i = 1, slots on a circle of 10 m spacing, every vessel started on its slot:
+reference "slots", a straight-line cruise at 1.5 m/s) and run with `fleet run --mode realtime --control-rate RATE --t-end T --json`.
+Printed per N: the agents' p99 period jitter (the launcher reports the worst agent's p99; the
+jitter is |interval between answered states - k h|), state-to-tau p50, missed deadlines (states an
+agent never answered) and their ratio, rms |e|, and the CPU of every process over the steady part
+of the run (from 1 s after ready to the end; psutil cpu_times, % of one core; the machine has
+os.cpu_count() cores). Target with 16 agents: p99 jitter <= 2 ms and < 1 % missed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import psutil
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from helpers_proc import PAPER, FleetRun  # noqa: E402
+
+SPACING = 10.0
+
+
+def ring_scenario(n: int, t_end: float, rate: float) -> str:
+    """paper.toml with N vessels on a ring (b_i = 1), slots on a circle, started on the slots."""
+    base = PAPER.read_text()
+    head, rest = base.split("[[vessels]]", 1)
+    tail = rest[rest.index("[trajectory]"):]
+    # a cruise (straight line at 1.5 m/s) rather than the paper's 30 m/s start: this is a load test
+    tail = re.sub(r'\[trajectory\]\nkind = "paper"\n',
+                  '[trajectory]\nkind = "line"\nvelocity = [1.5, 0.0, 0.0]\norigin = [0.0, 0.0, 0.0]\n', tail)
+    assert 'kind = "line"' in tail
+    head = re.sub(r'(?m)^name = .*$', f'name = "ring{n}"', head)
+    head = re.sub(r'(?m)^description = .*$', f'description = "{n} vessels on a ring, b_i = 1 (bench_realtime)"', head)
+    head = re.sub(r'(?m)^t_end = .*$', f"t_end = {t_end}", head)
+    head = re.sub(r'(?m)^reference = .*$', 'reference = "slots"', head)
+    head = re.sub(r'(?m)^control_hz = .*$', f"control_hz = {rate}", head)
+    r = SPACING * n / (2 * math.pi) if n > 2 else SPACING / 2
+    pos = [(r * math.cos(2 * math.pi * i / n), r * math.sin(2 * math.pi * i / n)) for i in range(n)]
+    out = [head.rstrip() + "\n"]
+    for x, y in pos:
+        out.append(f"[[vessels]]\neta0 = [{x:.4f}, {y:.4f}, 0.0, 0.0, 0.0, 0.0]\n")
+    edges = [(i + 1, (i + 1) % n + 1) for i in range(n)]
+    out.append("\n[graph]\nedges = [" + ", ".join(f"[{i}, {j}]" for i, j in edges) + "]\n")
+    out.append("b = [" + ", ".join("1.0" for _ in range(n)) + "]\n\n")
+    for i, j in edges:
+        (xi, yi), (xj, yj) = pos[i - 1], pos[j - 1]
+        out.append(f"[[formation.delta]]\ni = {i}\nj = {j}\nd = [{xi - xj:.6f}, {yi - yj:.6f}, 0.0]\n")
+    out.append("\n" + tail)
+    return "".join(out)
+
+
+def role_of(cmdline: list[str]) -> str:
+    if "fleet.router" in cmdline:
+        return "router"
+    role = cmdline[cmdline.index("fleet.cli") + 1]
+    return role + cmdline[cmdline.index("--id") + 1] if role == "agent" else role
+
+
+def run_one(n: int, t_end: float, rate: float, tmp: Path) -> dict:
+    scen = tmp / f"ring{n}.toml"
+    scen.write_text(ring_scenario(n, t_end, rate))
+    args = [str(scen), "--mode", "realtime", "--control-rate", f"{rate:g}", "--t-end", f"{t_end:g}", "--json",
+            "--start-timeout", "240"]
+    fr = FleetRun(args, tmp / f"n{n}", tag=f"bench-rt{n}")
+    t_start = time.monotonic()
+    try:
+        fr.start()
+        fr.wait_ready(timeout=300)
+        t_ready = time.monotonic()
+        procs = {p.pid: p for p in fr.nodes()}
+        names = {}
+        for pid, p in procs.items():
+            try:
+                names[pid] = role_of(p.cmdline())
+            except (psutil.NoSuchProcess, ValueError, IndexError):
+                names[pid] = "?"
+        first: dict[int, float] = {}
+        last: dict[int, float] = {}
+        t_first = t_last = None
+        while fr.proc.poll() is None:
+            now = time.monotonic()
+            snap = {}
+            for pid, p in procs.items():
+                try:
+                    ct = p.cpu_times()
+                    snap[pid] = ct.user + ct.system
+                except psutil.NoSuchProcess:
+                    pass
+            if now - t_ready >= 1.0 and t_first is None:
+                first, t_first = snap, now
+            elif t_first is not None and len(snap) == len(procs):
+                last, t_last = snap, now
+            try:
+                fr.proc.wait(timeout=0.1)
+            except Exception:  # noqa: BLE001 - TimeoutExpired
+                pass
+        rc = fr.wait(timeout=300)
+    finally:
+        fr.cleanup()
+    if rc != 0:
+        raise RuntimeError(f"N={n}: fleet run failed ({rc}):\n{fr.diagnostics()}")
+    rep = fr.json()
+    dt = (t_last - t_first) if (t_first is not None and t_last is not None) else float("nan")
+    cpu = {names[pid]: 100.0 * (last[pid] - first[pid]) / dt for pid in last if pid in first}
+    return {"n": n, "report": rep, "cpu": cpu, "startup_s": t_ready - t_start, "window_s": dt}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--agents", type=int, nargs="+", default=[4, 16, 32])
+    ap.add_argument("--t-end", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=100.0)
+    args = ap.parse_args()
+    t0 = time.monotonic()
+    tmp = Path(tempfile.mkdtemp(prefix="bench-realtime-"))
+    print(f"realtime benchmark at {args.rate:g} Hz, {args.t_end:g} s per run, python {sys.version.split()[0]}, "
+          f"{os.cpu_count()} cpus")
+    for n in args.agents:
+        la = os.getloadavg()[0]
+        r = run_one(n, args.t_end, args.rate, tmp)
+        rep, cpu = r["report"], r["cpu"]
+        agents = sorted(v for k, v in cpu.items() if k.startswith("agent"))
+        others = {k: v for k, v in cpu.items() if not k.startswith("agent")}
+        jit, lat = rep.get("period_jitter_p99_ms"), rep.get("state_to_tau_p50_ms")
+        missed, ratio = rep.get("missed_deadlines"), rep.get("missed_ratio")
+        ok = (jit is not None and jit <= 2.0) and (ratio is not None and ratio < 0.01)
+        print(f"\nN = {n:2d} agents (load average before {la:.2f}; {r['startup_s']:.1f} s to ready; "
+              f"{rep['sim_s']:.1f} s sim in {rep['wall_s']:.2f} s wall; diverged {rep['diverged']})")
+        print(f"  period jitter p99 (worst agent) {jit if jit is None else round(jit, 3)} ms; "
+              f"state->tau p50 {lat if lat is None else round(lat, 3)} ms; missed deadlines {missed} "
+              f"({'n/a' if ratio is None else f'{100 * ratio:.2f} %'}); rms |e| {rep['rms_consensus_error']}"
+              + (f"   [target for 16: p99 <= 2 ms, < 1 % missed: {'met' if ok else 'MISSED'}]" if n == 16 else ""))
+        print(f"  CPU % of one core over {r['window_s']:.1f} s: total {sum(cpu.values()):.0f} % "
+              f"(of {100 * os.cpu_count()} %); " + ", ".join(f"{k} {v:.0f}" for k, v in sorted(others.items()))
+              + (f"; agents mean {sum(agents) / len(agents):.1f}, min {agents[0]:.1f}, max {agents[-1]:.1f}"
+                 if agents else ""))
+        links = rep.get("links", {})
+        if links:
+            sent = sum(s["sent"] for s in links.values())
+            drop = sum(s["dropped"] for s in links.values())
+            print(f"  links {len(links)}: sent {sent}, delivered {sum(s['delivered'] for s in links.values())}, "
+                  f"dropped {drop}")
+    print(f"\ntotal {time.monotonic() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
