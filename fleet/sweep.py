@@ -270,8 +270,23 @@ def run_inprocess(task: dict) -> dict:
         row["error"] = res.reason
         return _finish_row(row, m, _link_totals(res.links), t0, "inprocess")
     except Exception as exc:  # noqa: BLE001 - a crashing cell is a result
+        if _is_interrupt(exc):
+            raise KeyboardInterrupt from exc
         row["error"] = _error_text(exc)
         return _finish_row(row, None, None, t0, "inprocess")
+
+
+def _is_interrupt(exc: BaseException) -> bool:
+    """A Ctrl-C that reached compiled code comes back as another exception (numba: "SystemError:
+    CPUDispatcher(...) returned a result with an exception set") with the KeyboardInterrupt chained."""
+    seen = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
 
 
 def _error_text(exc: BaseException) -> str:
@@ -448,19 +463,47 @@ class ResultStore:
         return {r["task"]: r for r in self.rows}
 
     def append(self, row: dict) -> None:
-        self.rows.append(row)
-        self._jf.write(json.dumps(row, allow_nan=True) + "\n")
-        self._jf.flush()
-        self._cw.writerow([_csv_value(row.get(c)) for c in self.cols])
-        self._cf.flush()
-        try:
-            os.fsync(self._jf.fileno())
-        except OSError:
-            pass
+        """Write one row to both files; a Ctrl-C meanwhile is held until both are written."""
+        with _sigint_deferred():
+            self.rows.append(row)
+            self._jf.write(json.dumps(row, allow_nan=True) + "\n")
+            self._jf.flush()
+            self._cw.writerow([_csv_value(row.get(c)) for c in self.cols])
+            self._cf.flush()
+            try:
+                os.fsync(self._jf.fileno())
+            except OSError:
+                pass
 
     def close(self) -> None:
         self._jf.close()
         self._cf.close()
+
+
+class _sigint_deferred:
+    """Hold SIGINT for the duration of the block (main thread only), then raise KeyboardInterrupt."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.old = None
+        self.hit = False
+        if threading.current_thread() is threading.main_thread():
+            def hold(signum, frame):  # noqa: ARG001
+                self.hit = True
+
+            self.old = signal.signal(signal.SIGINT, hold)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self.old is not None:
+            signal.signal(signal.SIGINT, self.old)
+            if self.hit and exc[0] is None:
+                raise KeyboardInterrupt
+        return False
 
 
 def read_rows(out: str | Path) -> list[dict]:
@@ -493,6 +536,8 @@ def _run_serial(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None
         try:
             row = fn(t)
         except Exception as exc:  # noqa: BLE001
+            if _is_interrupt(exc):
+                raise KeyboardInterrupt from exc
             row = _crash_row(t, _error_text(exc))
         emit(t, row)
 
@@ -933,11 +978,15 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
     if interrupted:
         log(f"fleet sweep: interrupted with {len(cur)} of {len(tasks)} tasks done; run the same command to resume")
         return SweepOutcome(tasks=len(tasks), skipped=skipped, ran=ran, counts=counts, interrupted=True)
-    agg = aggregate(cur, axes=cfg.axes, controllers=cfg.controllers)
-    write_summary(agg, axes=cfg.axes, controllers=cfg.controllers, config=config, counts=counts, out=out)
-    if cfg.plots:
-        title = f"{info['scenario_name']} / {cfg.case} / {config['t_end']:g} s at {config['control_rate']:g} Hz"
-        heatmaps(agg, axes=cfg.axes, controllers=cfg.controllers, out=out, title=title)
+    try:
+        agg = aggregate(cur, axes=cfg.axes, controllers=cfg.controllers)
+        write_summary(agg, axes=cfg.axes, controllers=cfg.controllers, config=config, counts=counts, out=out)
+        if cfg.plots:
+            title = f"{info['scenario_name']} / {cfg.case} / {config['t_end']:g} s at {config['control_rate']:g} Hz"
+            heatmaps(agg, axes=cfg.axes, controllers=cfg.controllers, out=out, title=title)
+    except KeyboardInterrupt:
+        log("fleet sweep: interrupted while writing the summary; run the same command to write it")
+        return SweepOutcome(tasks=len(tasks), skipped=skipped, ran=ran, counts=counts, interrupted=True)
     return SweepOutcome(tasks=len(tasks), skipped=skipped, ran=ran, counts=counts)
 
 

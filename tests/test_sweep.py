@@ -340,15 +340,17 @@ def test_ctrl_c_stops_the_sweep_and_a_rerun_completes_it(tmp_path):
     argv = [sys.executable, "-m", "fleet.cli", "sweep", *_with_t_end(sweep_argv(out), "6")]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     jl = out / sweep.RESULTS_JSONL
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and (not jl.exists() or len(jl.read_bytes().splitlines()) < 2):
+    deadline = time.monotonic() + 150  # a cold numba cache (someone edited the engine) compiles first
+    while time.monotonic() < deadline and proc.poll() is None and (
+            not jl.exists() or len(jl.read_bytes().splitlines()) < 2):
         time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()[1]
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert "interrupted" in err and "resume" in err
+    assert "interrupted" in err and "resume" in err, err
     done = rows_of(out)
-    assert 2 <= len(done) < N_TASKS and all(r["status"] == "ok" for r in done)
+    assert 2 <= len(done) < N_TASKS and all(r["status"] == "ok" for r in done), (len(done), err)
     assert sweep.main(_with_t_end(sweep_argv(out), "6")) == 0
     rows = rows_of(out)
     assert len(rows) == N_TASKS and len({r["task"] for r in rows}) == N_TASKS
