@@ -224,6 +224,7 @@ class FleetScene:
         self.show_axes = True
         self._vis_cache: dict[int, bool] = {}
         self.anchor: np.ndarray | None = None
+        self._aimed: set[int] = set()
         self.view_distance = max(18.0, 2.6 * float(spacing))
         self._trails: list[deque[tuple[float, np.ndarray]]] = [deque() for _ in range(self.n)]
         self._last_t: float | None = None
@@ -493,6 +494,15 @@ class FleetScene:
         with software WebGL the reported camera lags by seconds). With follow off the shift is
         frozen and the fleet moves away through the scene.
         """
+        for client in clients:  # aim each new client once its camera state has arrived
+            cid = client.client_id
+            if cid not in self._aimed:
+                try:
+                    if client.camera.update_timestamp > 0:
+                        self.aim_camera(client)
+                        self._aimed.add(cid)
+                except Exception:  # noqa: BLE001 - not ready yet, or gone
+                    pass
         c = self.centroid(eta)
         if c is None:
             return

@@ -1,0 +1,170 @@
+"""The viewer in a real browser (headless chromium) against the fake fleet over loopback zenoh.
+
+The fake fleet records every Formation / NetemConfig / Command it receives (its stdout), so the
+tests assert what reached the fleet; the page is checked through its DOM (viser's GUI), the scene
+through pixel statistics of the canvas against a viewer of an empty run.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+import fleetproc as fp
+from browserutil import colourful_fraction
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(400)]
+
+
+def formation_events(fake, after: int = 0) -> list[dict]:
+    return fake.events("formation")[after:]
+
+
+def test_page_loads_and_gui_is_ready(fake_setup, open_page):
+    _, _, fake, url = fake_setup
+    vp = open_page(url)
+    page = vp.page
+    for label in ("Edge", "Delta x (m)", "Delta y (m)", "Delta z (m)", "Link", "Delay (ms)", "Loss (%)"):
+        assert page.get_by_label(label, exact=True).count() == 1, label
+    vp.text_visible(r"applied by 4/4 agents")  # the fleet is seen (telemetry of every agent)
+    vp.text_visible(r"mode realtime")
+    # the current formation is in the fields: Delta_12 of the paper's square
+    assert page.get_by_label("Delta y (m)", exact=True).input_value() == "10"
+
+
+def test_screenshot_shows_the_vessels(fake_setup, open_page, tmp_path):
+    ep, run, _, url = fake_setup
+    from fleet.session import free_tcp_port
+
+    # the same viewer on a run without any fleet: grid, background, no vessels
+    empty, empty_url = fp.start_viewer(ep, f"{run}-empty", free_tcp_port(), extra=["--reference", "slots"])
+    try:
+        ve = open_page(empty_url)
+        vf = open_page(url)
+        for vp in (ve, vf):
+            vp.dismiss_notifications()
+        # software WebGL: poll the canvas until the vessels are drawn (or the deadline)
+        deadline = time.monotonic() + 90
+        full = 0.0
+        while time.monotonic() < deadline:
+            png = vf.canvas_png()
+            full = colourful_fraction(png)
+            if full > 0.002:
+                break
+            time.sleep(1.0)
+        (tmp_path / "fleet.png").write_bytes(png)
+        png_e = ve.canvas_png()
+        (tmp_path / "empty.png").write_bytes(png_e)
+        empty_frac = colourful_fraction(png_e)
+        print(f"colourful pixels: fleet {full:.4%}, empty {empty_frac:.4%}")
+        assert full > 0.002, f"no vessels drawn (colourful fraction {full:.4%}); see {tmp_path}"
+        assert full > 5 * empty_frac + 0.001
+    finally:
+        empty.stop()
+
+
+def test_delta_edit_through_the_gui_reaches_every_agent(fake_setup, open_page):
+    _, _, fake, url = fake_setup
+    vp = open_page(url)
+    n0 = len(formation_events(fake))
+    vp.select("Edge", "2-3")
+    vp.fill("Delta x (m)", "-14")
+    vp.fill("Delta y (m)", "2.5")
+    vp.fill("Delta z (m)", "0")
+    vp.click("Apply Delta")
+    ev = fake.wait_event(
+        lambda e: e.get("event") == "formation" and any(i == 2 and j == 3 and d[:3] == [-14.0, 2.5, 0.0]
+                                                        for i, j, d in e["edges"]),
+        timeout=30,
+    )
+    assert len(formation_events(fake)) == n0 + 1  # one edit, one message (not one per keystroke)
+    # every agent reports the version, and the page says so
+    vp.text_visible(rf"version {ev['version']} applied by 4/4 agents", timeout=30)
+    # a second browser (or a reconnecting one) shows the current formation
+    vp2 = open_page(url)
+    assert vp2.page.get_by_label("Edge", exact=True).input_value() == "2-3"
+    assert vp2.page.get_by_label("Delta x (m)", exact=True).input_value() == "-14"
+    vp2.text_visible(rf"version {ev['version']} applied by 4/4 agents", timeout=30)
+
+
+def test_invalid_value_is_refused_and_nothing_is_published(fake_setup, open_page):
+    _, _, fake, url = fake_setup
+    vp = open_page(url)
+    n0 = len(formation_events(fake))
+    vp.select("Edge", "1-2")
+    vp.fill("Delta x (m)", "9999")
+    vp.click("Apply Delta")
+    vp.text_visible(r"refused: Delta_12 x = 9999 m is out of range", timeout=20)
+    # sentinel: a valid edit through the same viewer; it must be the only new formation
+    vp.fill("Delta x (m)", "0.5")
+    vp.click("Apply Delta")
+    fake.wait_event(lambda e: e.get("event") == "formation"
+                    and any(i == 1 and j == 2 and d[0] == 0.5 for i, j, d in e["edges"]), timeout=30)
+    new = formation_events(fake, n0)
+    assert len(new) == 1, new
+    assert all(abs(d[0]) <= 500 for e in new for _, _, d in e["edges"])
+
+
+def test_link_cut_through_the_gui_shows_drops(fake_setup, open_page):
+    _, _, fake, url = fake_setup
+    vp = open_page(url)
+    page = vp.page
+    vp.select("Link", "2->3")
+    page.get_by_label("Cut link", exact=True).check()
+    vp.click("Apply link")
+    ev = fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "2->3: cut", timeout=30)
+    vp.text_visible(rf"netem applied #{ev['version']} '2->3: cut'", timeout=20)
+    # the link table shows the cut and the drops growing on 2->3 (not on 3->2)
+    row = page.locator("tr:not(.u-series)", has_text="2->3")  # (the plot legends are tables too)
+
+    def dropped() -> int:
+        return int(row.locator("td").nth(2).inner_text())
+
+    from playwright.sync_api import expect
+
+    expect(row).to_contain_text("cut", timeout=20_000)
+    d1 = dropped()
+    deadline = time.monotonic() + 30
+    while dropped() <= d1 + 5:
+        assert time.monotonic() < deadline, "no drops on the cut link"
+        time.sleep(0.3)
+    assert "cut" not in page.locator("tr:not(.u-series)", has_text="3->2").inner_text()
+    # heal it again (the module's fleet is shared by the other tests)
+    page.get_by_label("Cut link", exact=True).uncheck()
+    vp.click("Apply link")
+    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "2->3: clear", timeout=30)
+    expect(row).not_to_contain_text("cut", timeout=20_000)
+
+
+def test_invalid_link_value_is_refused(fake_setup, open_page):
+    _, _, fake, url = fake_setup
+    vp = open_page(url)
+    n0 = len(fake.events("netem_config"))
+    vp.select("Link", "1->2")
+    vp.fill("Loss (%)", "150")
+    vp.click("Apply link")
+    vp.text_visible(r"refused: loss must be a percentage in \[0, 100\]", timeout=20)
+    vp.fill("Loss (%)", "1")
+    vp.click("Apply link")
+    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "1->2: loss 1%", timeout=30)
+    assert [e["spec"] for e in fake.events("netem_config")[n0:]] == ["1->2: loss 1%"]
+    vp.fill("Loss (%)", "0")
+    vp.click("Apply link")
+    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "1->2: clear", timeout=30)
+
+
+def test_plant_buttons(fake_setup, open_page):
+    _, _, fake, url = fake_setup
+    vp = open_page(url)
+    vp.expand("Plant")
+    vp.click("Pause")
+    fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "pause", timeout=30)
+    vp.text_visible(r"\(paused\)", timeout=20)
+    vp.click("Resume")
+    fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "resume", timeout=30)
+    vp.page.get_by_label("Disturbance", exact=True).check()
+    vp.fill("Amplitude (N)", "80")
+    vp.click("Apply disturbance")
+    fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "set_disturbance"
+                    and e["args"] == {"enabled": True, "amplitude": 80.0}, timeout=30)
