@@ -25,7 +25,8 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=description)
     add_run_options(p)
     p.add_argument("--run", default="default", help="run id: every key lives under fleet/<run>/")
-    p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"), dest="time_mode")
+    p.add_argument("--time-mode", default="lockstep", choices=("lockstep", "realtime"), dest="time_mode",
+                   help="lockstep (deterministic, sim time) or realtime (wall clock)")
     p.add_argument("--forever", action="store_true", help="realtime: run until stopped (ignore t_end)")
     p.add_argument("--telemetry-hz", type=float, default=20.0, help="telemetry rate (sim Hz in lockstep, wall Hz in realtime)")
     p.add_argument("--start-timeout", type=float, default=120.0, help="s to wait for the other nodes")
