@@ -26,6 +26,9 @@ from fleet.reference import pack
 from fleet.scenario import ScenarioError
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 
+#: realtime: how long (in control periods) an agent waits for its neighbours' poses of the same sample
+FRESH_WAIT = 0.4
+
 
 class AgentNode:
     def __init__(self, session, run, args, stop: StopFlag) -> None:
@@ -144,7 +147,19 @@ class AgentNode:
         self.tel_pub.put(wire.encode(msg))
 
     # ---- loops -----------------------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Run the compiled step once on copies (numba loads its cache on the first call, 0.3-1 s):
+        done before the liveliness token, so the plant never starts while an agent is still loading."""
+        sc = self.run.scenario
+        eta = sc.eta0[self.me : self.me + 1].copy()
+        nu = sc.nu0[self.me : self.me + 1].copy()
+        ref = reference_all(self.traj, self.offsets, 0.0)
+        ke, kn, w = self.table.view(t=0.0, base_weights=self.base_w, policy=self.policy)
+        controller_step(self.state.copy(), self.gains, eta, nu, ke[None], kn[None], w[None], self.delta, self.b, ref,
+                        self.run.h)
+
     def start(self) -> bool:
+        self.warm_up()
         ok = wait_matching([self.tx_pub, self.tau_pub], timeout=self.args.start_timeout, stop=self.stop)
         self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="agent", ident=self.me + 1))
         return ok
@@ -222,9 +237,32 @@ class AgentNode:
             last_step = st.step
             self.tx_pub.put(wire.encode(wire.Pose(
                 src=self.me + 1, step=st.step, t=st.t, seq=st.step, eta=st.eta_meas, nu=st.nu_meas)))
+            self._await_neighbours(st.t, deadline=now + FRESH_WAIT * h)
             self._formation()
             self._control(st)
         return 0
+
+    def _await_neighbours(self, t: float, *, deadline: float) -> None:
+        """Wait (until the deadline) for the neighbours' poses of the same sample: they travel
+        plant -> agent j -> netem -> here, a millisecond or so behind this agent's own state. Without
+        the wait every neighbour is one period stale, which under 'hold' biases e_i by deg_i h eta^d'.
+        Poses that the network delays beyond the deadline are used as stale (the stale policy decides)."""
+        nbrs = np.nonzero(self.base_w > 0)[0]
+        while True:
+            for _, p in self.rx_in.drain():
+                b = self.rx_dec.decode(p)
+                if b is not None and b.dst == self.me + 1:
+                    self._bundle(b)
+            if np.all(self.table.t_sent[nbrs] >= t):
+                return
+            left = deadline - time.perf_counter()
+            if left <= 0 or self.stop:
+                return
+            item = self.rx_in.get(timeout=left)
+            if item is not None:
+                b = self.rx_dec.decode(item[1])
+                if b is not None and b.dst == self.me + 1:
+                    self._bundle(b)
 
 
 def main(argv: list[str] | None = None) -> int:

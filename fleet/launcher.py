@@ -264,6 +264,7 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         diverged = bool(r["diverged"])
         wall = float(r["wall_s"])
         dead = [int(x) for x in r["dead"]]
+        plant_dropped = int(r["dropped"])
     vh = np.where(np.isfinite(vhat), vhat, nu)  # a dead agent reports no v_hat
     m = compute_metrics(t=t, eta=eta, eta_d=etad, nu=nu, v_hat=vh, tau=tau, delta=sc.delta, adjacency=sc.adjacency,
                         b=sc.b, edges=sc.edges, h=run.h, diverged=diverged, wall_s=wall)
@@ -276,7 +277,8 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
                            "mean_delay_ms": s.delay_mean_ms}
     m["links"] = links
     m["dead_agents"] = dead
-    m["dropped_messages"] = int(sum(getattr(tm, "dropped", 0) for tm in mon.telemetry.values()))
+    netem_dropped = mon.last_stats.dropped_messages if mon.last_stats is not None else 0
+    m["dropped_messages"] = int(sum(getattr(tm, "dropped", 0) for tm in mon.telemetry.values())) + plant_dropped + netem_dropped
     if mode == "realtime":
         jit = [tm.period_jitter_ms for tm in mon.telemetry.values() if tm.period_jitter_ms is not None]
         lat = [tm.state_to_tau_ms for tm in mon.telemetry.values() if tm.state_to_tau_ms is not None]

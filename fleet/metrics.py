@@ -50,7 +50,7 @@ def compute_metrics(
     """The metrics object (keys METRIC_KEYS). t (K,), arrays (K, N, 6), h the control period (s)."""
     s = error_series(eta=eta, eta_d=eta_d, nu=nu, v_hat=v_hat, delta=delta, adjacency=adjacency, b=b, edges=edges)
     k = t.shape[0]
-    sim_s = k * h
+    sim_s = float((round(t[-1] / h) + 1) * h) if k else 0.0  # a recording may start after t = 0 (ring buffer)
     win = t >= (sim_s - RMS_WINDOW_S) - 1e-12
     tn = np.linalg.norm(tau, axis=2) if k else np.zeros((0, 0))
     above = np.nonzero(~(s["e_norm"] < CONVERGENCE_THRESHOLD))[0]

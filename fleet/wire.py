@@ -240,6 +240,8 @@ class LinkStatsMsg(Msg, frozen=True, kw_only=True):
     links: dict[LinkName, LinkStat] = {}
     spec: str = ""
     """the fleet's current netem spec as clauses ("*: delay 10ms; 2->3: cut")"""
+    dropped_messages: NonNegInt = 0
+    """malformed messages the netem node dropped (poses and configs)"""
 
 
 COMMAND_NAMES = ("pause", "resume", "reset", "set_disturbance", "set_noise", "stop")

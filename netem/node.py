@@ -78,7 +78,8 @@ class NetemNode:
         self.last_stats = now
         links = {name: wire.LinkStat(**st) for name, st in self.bus.stats().items()}
         self.stats_pub.put(wire.encode(wire.LinkStatsMsg(
-            step=self.k, t=max(0.0, self.t), links=links, spec=spec_text(self.bus.spec))))
+            step=self.k, t=max(0.0, self.t), links=links, spec=spec_text(self.bus.spec),
+            dropped_messages=self.tx_dec.dropped + self.cfg_dec.dropped)))
 
     def start(self) -> bool:
         ok = wait_matching(self.rx_pubs, timeout=self.args.start_timeout, stop=self.stop)

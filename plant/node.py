@@ -131,8 +131,19 @@ class PlantNode:
             return False
         return wait_matching(self.pubs, timeout=10.0, stop=self.stop)
 
+    def warm_up(self) -> None:
+        """Call the compiled steps once (numba loads its cache on the first call) before going live."""
+        run, p = self.run, self.run.plant
+        tau = np.zeros((self.n, 6))
+        ref = reference_all(self.traj, run.offsets, 0.0)
+        check_divergence(self.x, tau, ref, DIVERGENCE_LIMIT)
+        measure(self.x, np.zeros_like(self.x))
+        rk4_hold(0.0, self.x, saturate(tau, p.tau_max), run.h / run.substeps, run.substeps, p.m_diag, p.d_diag,
+                 p.restoring, self.dist, run.current)
+
     def run_loop(self) -> int:
         self.started = False
+        self.warm_up()
         self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="plant", ident=0))
         if not self.wait_start():
             return 1
@@ -140,7 +151,7 @@ class PlantNode:
         run, n, h = self.run, self.n, self.run.h
         forever = self.mode == "realtime" and self.args.forever
         steps = run.steps
-        cap = steps if not forever else 0
+        cap = steps  # with --forever: a ring buffer of the last t_end seconds
         rec = {k: np.full((cap, n, 6), np.nan) for k in ("eta", "nu", "tau", "v_hat", "eta_d")}
         p = run.plant
         k = 0
@@ -176,12 +187,12 @@ class PlantNode:
             for i in self.dead:
                 tau[i] = 0.0
             ref = reference_all(self.traj, run.offsets, t)
-            if k < cap:
-                rec["eta"][k] = self.x[:, :6]
-                rec["nu"][k] = self.x[:, 6:]
-                rec["tau"][k] = tau
-                rec["v_hat"][k] = vhat
-                rec["eta_d"][k] = ref[:, 0]
+            r = k % cap
+            rec["eta"][r] = self.x[:, :6]
+            rec["nu"][r] = self.x[:, 6:]
+            rec["tau"][r] = tau
+            rec["v_hat"][r] = vhat
+            rec["eta_d"][r] = ref[:, 0]
             if check_divergence(self.x, tau, ref, DIVERGENCE_LIMIT):
                 diverged = True
                 k += 1
@@ -192,10 +203,13 @@ class PlantNode:
             k += 1
         wall = time.perf_counter() - t_wall0
         kk = min(k, cap)
+        first = k - kk  # the oldest recorded step
+        order = (np.arange(first, k) % cap) if cap else np.arange(0)
         if self.args.result:
             np.savez(
-                self.args.result, t=np.arange(kk) * h, eta=rec["eta"][:kk], nu=rec["nu"][:kk], tau=rec["tau"][:kk],
-                v_hat=rec["v_hat"][:kk], eta_d=rec["eta_d"][:kk], diverged=diverged, wall_s=wall,
+                self.args.result, t=np.arange(first, k) * h, eta=rec["eta"][order], nu=rec["nu"][order],
+                tau=rec["tau"][order], v_hat=rec["v_hat"][order], eta_d=rec["eta_d"][order], diverged=diverged,
+                wall_s=wall, steps=k,
                 dead=np.array(sorted(i + 1 for i in self.dead), dtype=int),
                 dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
             )
