@@ -77,9 +77,9 @@ def role_of(cmdline: list[str]) -> str:
     return role + cmdline[cmdline.index("--id") + 1] if role == "agent" else role
 
 
-def run_one(n: int, t_end: float, rate: float, tmp: Path) -> dict:
+def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5) -> dict:
     scen = tmp / f"ring{n}.toml"
-    scen.write_text(ring_scenario(n, t_end, rate))
+    scen.write_text(ring_scenario(n, t_end, rate, speed))
     args = [str(scen), "--mode", "realtime", "--control-rate", f"{rate:g}", "--t-end", f"{t_end:g}", "--json",
             "--start-timeout", "240"]
     fr = FleetRun(args, tmp / f"n{n}", tag=f"bench-rt{n}")
@@ -149,7 +149,7 @@ class TelemetryWatch:
             return dict(self.latest)
 
 
-def run_warm(n: int, t_end: float, rate: float, tmp: Path) -> dict:
+def run_warm(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5) -> dict:
     """The same nodes and command lines as `fleet run`, started by hand so that every agent has run
     its first control step (the 0.3-1 s numba warm-up) BEFORE the plant starts its clock: the
     steady-state load, without the start-up defect (see tests/test_emulator_realtime.py, cause A).
@@ -162,7 +162,7 @@ def run_warm(n: int, t_end: float, rate: float, tmp: Path) -> dict:
     d = tmp / f"warm{n}"
     d.mkdir(parents=True, exist_ok=True)
     scen = d / f"ring{n}.toml"
-    scen.write_text(ring_scenario(n, t_end, rate))
+    scen.write_text(ring_scenario(n, t_end, rate, speed))
     rid = new_run_id(f"bench-warm{n}")
     ep = f"tcp/127.0.0.1:{free_port()}"
     extra = ["--time-mode", "realtime", "--control-rate", f"{rate:g}", "--t-end", f"{t_end:g}",
@@ -294,18 +294,20 @@ def main() -> int:
     ap.add_argument("--agents", type=int, nargs="+", default=[4, 16, 32])
     ap.add_argument("--t-end", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--speed", type=float, default=1.5, help="reference speed along x, m/s (0: station keeping)")
     ap.add_argument("--how", nargs="+", default=["launcher", "warm"], choices=["launcher", "warm"],
                     help="launcher: `fleet run` as is; warm: nodes by hand, agents warmed up before the plant")
     args = ap.parse_args()
     t0 = time.monotonic()
     tmp = Path(tempfile.mkdtemp(prefix="bench-realtime-"))
-    print(f"realtime benchmark at {args.rate:g} Hz, {args.t_end:g} s per run, python {sys.version.split()[0]}, "
+    print(f"realtime benchmark at {args.rate:g} Hz, {args.t_end:g} s per run, reference {args.speed:g} m/s, python {sys.version.split()[0]}, "
           f"{os.cpu_count()} cpus")
     for how in args.how:
         for n in args.agents:
             la = os.getloadavg()[0]
             try:
-                r = run_one(n, args.t_end, args.rate, tmp) if how == "launcher" else run_warm(n, args.t_end, args.rate, tmp)
+                fn = run_one if how == "launcher" else run_warm
+                r = fn(n, args.t_end, args.rate, tmp, args.speed)
             except Exception as exc:  # noqa: BLE001 - report and go on with the next size
                 print(f"\nN = {n:2d} agents, {how}: FAILED: {exc}")
                 continue
