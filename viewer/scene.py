@@ -225,7 +225,7 @@ class FleetScene:
         self._vis_cache: dict[int, bool] = {}
         self.anchor: np.ndarray | None = None
         self._aimed: set[int] = set()
-        self.view_distance = max(18.0, 2.6 * float(spacing))
+        self.view_distance = max(14.0, 2.0 * float(spacing))
         self._trails: list[deque[tuple[float, np.ndarray]]] = [deque() for _ in range(self.n)]
         self._last_t: float | None = None
         self._last_trail_send = -math.inf
@@ -512,7 +512,7 @@ class FleetScene:
             self.root.position = tuple(-self.anchor)
 
     def _default_offset_for(self, spacing: float) -> np.ndarray:
-        return self._default_offset(max(18.0, 2.6 * float(spacing)))
+        return self._default_offset(max(14.0, 2.0 * float(spacing)))
 
     def _default_offset(self, distance: float | None = None) -> np.ndarray:
         dist = distance or self.view_distance

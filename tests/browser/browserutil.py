@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 
 CHROMIUM = "/usr/bin/chromium"
@@ -14,16 +17,57 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-VIEWPORT = {"width": 1400, "height": 900}
+#: wide enough for viser to show its control panel
+VIEWPORT = {"width": 1400, "height": 860}  # viser folds its panel away below ~1200 px
+#: niceness given to the browser's processes, so that a realtime fleet keeps its deadlines
+BROWSER_NICE = 10
 GUI_READY_S = 60.0
+
+
+def descendants(root: int) -> list[int]:
+    """PIDs of every descendant of ``root`` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        children.setdefault(ppid, []).append(int(d.name))
+    out, todo = [], [root]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def renice_browser(nice: int = BROWSER_NICE) -> int:
+    """Lower the priority of the chromium processes this test process started (by pid).
+    Renderers forked later by the zygote inherit it. Returns how many were reniced."""
+    count = 0
+    for pid in descendants(os.getpid()):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+            if b"chromium" not in cmd:
+                continue
+            if os.getpriority(os.PRIO_PROCESS, pid) < nice:
+                os.setpriority(os.PRIO_PROCESS, pid, nice)
+                count += 1
+        except (OSError, PermissionError):
+            continue
+    return count
 
 
 class ViewerPage:
     """One browser tab on the viewer, with helpers for viser's GUI."""
 
-    def __init__(self, browser, url: str) -> None:
-        self.ctx = browser.new_context(viewport=VIEWPORT)
+    def __init__(self, browser, url: str, viewport: dict | None = None) -> None:
+        self.ctx = browser.new_context(viewport=viewport or VIEWPORT)
         self.page = self.ctx.new_page()
+        renice_browser()
         self.page.goto(url)
         self.page.get_by_label("Delta x (m)").wait_for(timeout=GUI_READY_S * 1000)
 
@@ -31,13 +75,32 @@ class ViewerPage:
         self.ctx.close()
 
     # -- viser widgets
+    def robust_click(self, locator, what: str) -> None:
+        """Click like a user; if something keeps covering the element (seen rarely on a loaded
+        machine: an anonymous <div> over viser's panel), report what covers it and deliver
+        the click event to the element directly."""
+        try:
+            locator.click(timeout=10_000)
+            return
+        except Exception as exc:  # noqa: BLE001
+            js = """e => { const r = e.getBoundingClientRect();
+                const t = document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2);
+                return JSON.stringify(r) + " covered by " + (t ? t.outerHTML.slice(0, 300) : "nothing"); }"""
+            try:
+                info = locator.evaluate(js)
+            except Exception:  # noqa: BLE001
+                info = "?"
+            print(f"[browser] click on {what} intercepted ({type(exc).__name__}); {info}; dispatching the event")
+        locator.dispatch_event("click")
+
     def select(self, label: str, option: str) -> None:
         """Choose ``option`` in the dropdown labelled ``label`` (a Mantine Select)."""
-        self.page.get_by_label(label, exact=True).click()
-        self.page.get_by_role("option", name=option, exact=True).click()
         from playwright.sync_api import expect
 
-        expect(self.page.get_by_label(label, exact=True)).to_have_value(option, timeout=10_000)
+        box = self.page.get_by_label(label, exact=True)
+        self.robust_click(box, f"dropdown {label!r}")
+        self.robust_click(self.page.get_by_role("option", name=option, exact=True), f"option {option!r}")
+        expect(box).to_have_value(option, timeout=10_000)
 
     def fill(self, label: str, value: str) -> None:
         inp = self.page.get_by_label(label, exact=True)
@@ -45,7 +108,15 @@ class ViewerPage:
         inp.press("Enter")
 
     def click(self, name: str) -> None:
-        self.page.get_by_role("button", name=name, exact=True).click()
+        self.robust_click(self.page.get_by_role("button", name=name, exact=True), f"button {name!r}")
+
+    def check(self, label: str, on: bool = True) -> None:
+        box = self.page.get_by_label(label, exact=True)
+        if box.is_checked() != on:
+            self.robust_click(box, f"checkbox {label!r}")
+        from playwright.sync_api import expect
+
+        (expect(box).to_be_checked if on else expect(box).not_to_be_checked)(timeout=10_000)
 
     def expand(self, folder: str) -> None:
         self.page.get_by_text(folder, exact=True).first.click()

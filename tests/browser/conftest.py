@@ -21,7 +21,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fleetproc as fp  # noqa: E402
 
-from browserutil import CHROMIUM, CHROMIUM_ARGS, ViewerPage  # noqa: E402,F401
+from browserutil import CHROMIUM, CHROMIUM_ARGS, ViewerPage, renice_browser  # noqa: E402,F401
 
 #: where the README's screenshot goes when FLEET_VIEWER_SCREENSHOT=1 (or a path) is set
 DOCS_SHOT = fp.ROOT / "docs" / "img" / "viewer.png"
@@ -35,6 +35,7 @@ def browser():
     exe = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
     with sync_api.sync_playwright() as p:
         b = p.chromium.launch(executable_path=exe, headless=True, args=CHROMIUM_ARGS)
+        renice_browser()  # software WebGL must not starve a realtime fleet
         try:
             yield b
         finally:
