@@ -155,10 +155,10 @@ def test_sigint_realtime_mid_run_leaves_nothing(tmp_path):
         assert "Traceback" not in fr.stderr(), fr.stderr()
 
 
-@pytest.mark.xfail(strict=True, reason="--forever: plant/node.py records nothing (cap = 0), so the launcher's "
-                   "_report -> fleet/metrics.py error_series reshape(0, -1) raises ValueError: traceback, exit 1")
 def test_sigint_realtime_forever_stops_cleanly(tmp_path):
-    """Ctrl-C is the normal end of a `--forever` demo: no traceback, exit code 130, nothing left."""
+    """Ctrl-C is the normal end of a `--forever` demo: no traceback, exit code 130, nothing left.
+    (Was xfail until 4ac9c4c: the plant recorded nothing with --forever and the launcher's report
+    raised ValueError in fleet/metrics.py error_series: traceback, exit 1.)"""
     args = [str(PAPER), "--mode", "realtime", "--control-rate", "100", "--forever", "--json"]
     with fleet_run(args, tmp_path, tag="forever") as fr:
         fr.wait_ready()

@@ -235,11 +235,10 @@ def test_garbage_is_dropped_and_result_unchanged(runs, tmp_path):
         assert "Traceback" not in text, f"{log.name}:\n{text[-3000:]}"
 
 
-@pytest.mark.xfail(strict=True, reason="fleet/launcher.py _report: dropped_messages sums only the agents' telemetry; "
-                   "the plant's count (result.npz 'dropped') is ignored and the netem node publishes none")
 def test_garbage_counted_for_plant_and_netem(tmp_path):
     """Garbage only on keys that the plant (tau, command) and the netem node (netem/config) read:
-    --json's dropped_messages must count it."""
+    --json's dropped_messages must count it. (Was xfail until 4ac9c4c: the launcher summed only the
+    agents' telemetry and the netem node published no count.)"""
     from helpers_proc import zenoh_client
 
     args = BASE + CASES["nominal"]
@@ -252,7 +251,8 @@ def test_garbage_counted_for_plant_and_netem(tmp_path):
     with np.load(fr.logdir() / "result.npz") as r:
         plant_dropped = int(r["dropped"])
     assert plant_dropped > 0
-    assert fr.json()["dropped_messages"] >= plant_dropped
+    # the agents read none of these keys: the rest is the netem node's count (netem/config garbage)
+    assert fr.json()["dropped_messages"] > plant_dropped
 
 
 # ---- two runs on one machine -------------------------------------------------------------------------
