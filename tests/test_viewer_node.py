@@ -211,6 +211,20 @@ def test_a_second_viewer_sees_the_first_ones_formation(node, fleet):
         assert node.wait_for(lambda: node.formation_version == res2.version, 10)
 
 
+def test_without_a_scenario_the_graph_is_learnt_from_the_traffic(fleet):
+    ep, fake = fleet
+    with open_session(make_config(mode="client", connect=[ep])) as s:
+        node = ViewerNode(s, run=RUN)  # no scenario: no graph, no Delta, no trajectory
+        assert node.wait_for(lambda: node.adjacency is not None, 20)
+        assert node.n == 4 and node.edges == [(1, 2), (2, 3), (3, 4)]
+        assert "unknown" in node.formation_text()
+        res = node.on_preset("line", 6.0)
+        assert res.ok
+        fake.wait_event(lambda e: e.get("event") == "formation" and e["version"] == res.version)
+        assert node.wait_for(lambda: node.all_applied(res.version), 15)
+        assert node.frame().ref is None  # slots drawn around the fleet's centroid
+
+
 def test_viewer_cli_exits_cleanly_on_sigterm(fleet):
     ep, _ = fleet
     from fleet.session import free_tcp_port

@@ -821,33 +821,55 @@ def main(argv: list[str] | None = None) -> int:
     )
 
 
+def warm_up(scenario) -> None:
+    """Do the viewer's one-off CPU work now (imports, compiled trajectory, hull meshes), so that
+    it does not compete with a fleet that is starting (a realtime fleet is sensitive to CPU
+    starvation in its first seconds)."""
+    import viser  # noqa: F401
+
+    from viewer import gui, scene  # noqa: F401
+
+    scene.hull_mesh()
+    scene.fin_mesh()
+    if scenario is not None:
+        scenario.trajectory(0.0)
+
+
 def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, rate: float = 20.0,
-               prog: str = "fleet viewer", stop: threading.Event | None = None, on_ready=None) -> int:
-    """Open the session and the web server, loop until SIGTERM/SIGINT (or ``stop``), clean up."""
+               prog: str = "fleet viewer", stop: threading.Event | None = None, on_ready=None,
+               server=None) -> int:
+    """Open the session and the web server (unless ``server`` is given: a started
+    ``viser.ViserServer``, which is then stopped here too), loop until SIGTERM/SIGINT (or
+    ``stop``), clean up."""
     stop = stop or threading.Event()
     old = {}
     if threading.current_thread() is threading.main_thread():
         for s in (signal.SIGTERM, signal.SIGINT):
             old[s] = signal.signal(s, lambda *_: stop.set())
-    server = None
+    cm = None
     try:
         try:
             cm = open_session(config)
             session = cm.__enter__()
         except Exception as exc:  # zenoh.ZError: router unreachable...
             print(f"{prog}: cannot open the zenoh session: {exc}", file=sys.stderr)
+            if server is not None:
+                server.stop()
             return 1
         try:
-            try:
-                server = start_viser(host, port)
-            except Exception as exc:  # noqa: BLE001
-                print(f"{prog}: cannot start the web server on {host}:{port}: {exc}", file=sys.stderr)
-                return 1
+            if server is None:
+                try:
+                    server = start_viser(host, port)
+                except Exception as exc:  # noqa: BLE001
+                    print(f"{prog}: cannot start the web server on {host}:{port}: {exc}", file=sys.stderr)
+                    return 1
             node = ViewerNode(session, run=run, scenario=scenario, reference=reference, server=server, rate_hz=rate)
             real_port = server.get_port()
             shown = "127.0.0.1" if host in ("127.0.0.1", "localhost") else host
             url = f"http://{shown}:{real_port}"
             note = "" if real_port == port else f" (port {port} was busy)"
+            if host not in ("127.0.0.1", "localhost", "::1"):
+                print(f"{prog}: WARNING: serving on {host}, not only on this machine (--host)", file=sys.stderr)
             print(f"viewer ready url={url} run={run}", flush=True)
             print(f"Open {url} in a browser{note}. Ctrl-C to stop.", flush=True)
             if on_ready is not None:

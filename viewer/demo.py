@@ -117,7 +117,7 @@ class FleetChild:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from fleet.scenario import ScenarioError, load_scenario
-    from viewer.app import ingress_downsampling, run_viewer
+    from viewer.app import ingress_downsampling, run_viewer, start_viser, warm_up
 
     try:
         scenario = load_scenario(args.scenario)
@@ -135,6 +135,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.control_rate is not None:
         fleet_argv += ["--control-rate", str(args.control_rate)]
 
+    # the viewer's one-off work (imports, compiled trajectory, meshes, the web server) before the
+    # fleet starts: a realtime fleet must not be starved of CPU in its first seconds
+    warm_up(scenario)
+    try:
+        server = start_viser(args.host, args.port)
+    except Exception as exc:  # noqa: BLE001
+        print(f"fleet demo: cannot start the web server on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 1
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
     print(f"fleet demo: starting the fleet ({Path(args.scenario).name}, {args.controller}, "
@@ -167,12 +175,16 @@ def main(argv: list[str] | None = None) -> int:
         watch.died = False  # type: ignore[attr-defined]
         threading.Thread(target=watch, daemon=True).start()
         rc = run_viewer(config=config, run=rid, scenario=scenario, reference=args.reference, host=args.host,
-                        port=args.port, prog="fleet demo", stop=stop)
+                        port=args.port, prog="fleet demo", stop=stop, server=server)
         if watch.died:  # type: ignore[attr-defined]
             rc = 1
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        try:
+            server.stop()  # (run_viewer stops it too; a second stop is harmless)
+        except Exception:  # noqa: BLE001
+            pass
         code = child.stop()
         print(f"fleet demo: stopped (fleet exit code {code})", file=sys.stderr, flush=True)
     return rc

@@ -69,6 +69,9 @@ class ViewerPage:
         self.page = self.ctx.new_page()
         renice_browser()
         self.page.goto(url)
+        # viser's "Software WebGL rendering detected" toast covers part of the scene (and its
+        # container has caught clicks meant for the panel): hide it
+        self.page.add_style_tag(content="#webgl-software-rendering { display: none !important; }")
         self.page.get_by_label("Delta x (m)").wait_for(timeout=GUI_READY_S * 1000)
 
     def close(self) -> None:
@@ -130,12 +133,8 @@ class ViewerPage:
         expect(self.page.get_by_text(rx).first).to_be_visible(timeout=timeout * 1000)
 
     def dismiss_notifications(self) -> None:
-        """Close viser's 'Software WebGL rendering detected' toast (it covers the scene)."""
-        for btn in self.page.locator(".mantine-Notification-root button").all():
-            try:
-                btn.click(timeout=2000)
-            except Exception:  # noqa: BLE001
-                pass
+        """Hide every toast (viser's 'Software WebGL rendering detected' covers the scene)."""
+        self.page.add_style_tag(content=".mantine-Notifications-root { display: none !important; }")
 
     def canvas_png(self) -> bytes:
         return self.page.locator("canvas").first.screenshot()

@@ -16,35 +16,32 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fleetproc as fp  # noqa: E402
-from browserutil import CHROMIUM, CHROMIUM_ARGS, ViewerPage  # noqa: E402
+from browserutil import CHROMIUM, CHROMIUM_ARGS, ViewerPage, colourful_fraction, renice_browser  # noqa: E402
 
 OUT = fp.ROOT / "docs" / "img" / "viewer.png"
 
 
-def readme_screenshot(vp: ViewerPage, path: Path, *, settle_s: float = 6.0) -> Path:
-    """Tidy the page (close the software-WebGL toast, open the plots) and save a screenshot."""
+def readme_screenshot(vp: ViewerPage, path: Path, *, settle_s: float = 8.0) -> Path:
+    """Tidy the page (no toasts; Formation, Run info and the plots open, Links folded) and save
+    a screenshot of the whole window."""
     page = vp.page
     vp.dismiss_notifications()
-    try:
-        vp.expand("Plots")
-    except Exception:  # noqa: BLE001 - cosmetic
-        pass
-    # let a few (software-rendered) frames and a plot refresh through
-    deadline = time.monotonic() + settle_s
-    while time.monotonic() < deadline:
-        page.wait_for_timeout(500)
-    vp.dismiss_notifications()
+    for folder in ("Links", "Plots"):  # fold Links, open Plots
+        try:
+            vp.expand(folder)
+        except Exception:  # noqa: BLE001 - cosmetic
+            pass
+    page.get_by_text("Formation", exact=True).first.scroll_into_view_if_needed()
+    # let a few (software-rendered) frames and plot refreshes through
+    page.wait_for_timeout(settle_s * 1000)
+    page.get_by_text("Formation", exact=True).first.scroll_into_view_if_needed()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(path))
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(OUT))
-    ap.add_argument("--wait", type=float, default=25.0, help="wall seconds to let the fleet converge")
-    args = ap.parse_args(argv)
+def _one(args) -> bool:
     from playwright.sync_api import sync_playwright
 
     from fleet.session import free_tcp_port
@@ -53,18 +50,51 @@ def main(argv: list[str] | None = None) -> int:
     try:
         line = demo.wait_line("viewer ready", timeout=240)
         url = line.split("url=", 1)[1].split()[0]
+        deadline = time.monotonic() + args.wait
+        while time.monotonic() < deadline:
+            if not demo.alive():
+                print(f"the demo exited: {demo.stderr()}", file=sys.stderr)
+                return False
+            time.sleep(0.5)
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+            renice_browser()
             try:
-                vp = ViewerPage(b, url, viewport={"width": 1500, "height": 940})
-                vp.page.wait_for_timeout(args.wait * 1000)
+                vp = ViewerPage(b, url, viewport={"width": 1500, "height": 1000})
+                vp.dismiss_notifications()
+                # the scene is drawn (software WebGL is slow to start)
+                deadline = time.monotonic() + 60
+                while colourful_fraction(vp.canvas_png()) < 0.0005:
+                    if time.monotonic() > deadline or not demo.alive():
+                        print("no vessels on the canvas", file=sys.stderr)
+                        return False
+                    time.sleep(1.0)
+                vp.page.wait_for_timeout(args.trail * 1000)
+                if not demo.alive():
+                    print(f"the demo exited: {demo.stderr()}", file=sys.stderr)
+                    return False
                 out = readme_screenshot(vp, Path(args.out))
                 print(f"saved {out}")
+                return True
             finally:
                 b.close()
     finally:
         demo.stop(grace=20)
-    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--wait", type=float, default=20.0,
+                    help="wall seconds to let the fleet converge before the browser opens")
+    ap.add_argument("--trail", type=float, default=15.0, help="wall seconds of trail and plots after that")
+    ap.add_argument("--attempts", type=int, default=3)
+    args = ap.parse_args(argv)
+    for attempt in range(1, args.attempts + 1):
+        if _one(args):
+            return 0
+        print(f"attempt {attempt} failed", file=sys.stderr)
+    return 1
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ in wall time only as a guard.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -109,30 +110,53 @@ class Watch:
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-@pytest.fixture(scope="module")
-def demo():
+def _start_demo(stack: contextlib.ExitStack) -> dict:
     port = free_tcp_port()
     proc = fp.Proc([fp.PY, "-m", "fleet.cli", "demo", "--port", str(port)], name="demo")
-    run = None
-    try:
-        line = proc.wait_line("viewer ready", timeout=240)
-        url = line.split("url=", 1)[1].split()[0]
-        ready = proc.wait_line(lambda s: "fleet ready" in s, timeout=5)
-        run = ready.split("run=", 1)[1].split()[0]
-        endpoint = ready.split("router=", 1)[1].split()[0]
-        assert endpoint.startswith("tcp/127.0.0.1:") and url.startswith("http://127.0.0.1:")
-        with open_session(make_config(mode="client", connect=[endpoint])) as s:
-            yield dict(proc=proc, url=url, run=run, endpoint=endpoint, watch=Watch(s, run, proc))
-    finally:
+    info = dict(proc=proc, run=None)
+
+    def cleanup() -> None:
         if proc.p.poll() not in (None, 0):
             print(f"demo exited with {proc.p.returncode}:\n{proc.stderr()}")
         proc.stop(grace=20)
-        if run:  # belt and braces: the demo's children carry its run id
-            for pid in pids_with(run):
+        if info["run"]:  # belt and braces: the demo's children carry its run id
+            for pid in pids_with(info["run"]):
                 try:
                     os.kill(pid, signal.SIGKILL)
                 except ProcessLookupError:
                     pass
+
+    stack.callback(cleanup)
+    line = proc.wait_line("viewer ready", timeout=240)
+    url = line.split("url=", 1)[1].split()[0]
+    ready = proc.wait_line(lambda s: "fleet ready" in s, timeout=5)
+    run = info["run"] = ready.split("run=", 1)[1].split()[0]
+    endpoint = ready.split("router=", 1)[1].split()[0]
+    assert endpoint.startswith("tcp/127.0.0.1:") and url.startswith("http://127.0.0.1:")
+    s = stack.enter_context(open_session(make_config(mode="client", connect=[endpoint])))
+    info.update(url=url, endpoint=endpoint, watch=Watch(s, run, proc))
+    return info
+
+
+@pytest.fixture(scope="module")
+def demo():
+    """`fleet demo` with the fleet holding its initial square. A realtime fleet that diverges in
+    its start transient (seen only on an overloaded machine: load average > 10) is restarted
+    once, with a warning: this module tests the viewer's path, the fleet has its own tests."""
+    with contextlib.ExitStack() as outer:
+        for attempt in (1, 2):
+            stack = outer.enter_context(contextlib.ExitStack())
+            info = _start_demo(stack)
+            try:
+                converged(info["watch"])
+                break
+            except AssertionError as exc:
+                if attempt == 2 or info["proc"].alive():
+                    raise
+                print(f"WARNING: the demo's fleet died before converging (load {os.getloadavg()}), "
+                      f"restarting it once: {exc}")
+                stack.close()
+        yield info
 
 
 def converged(w: Watch) -> None:
