@@ -225,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"fleet run: the plant exited with code {plant.proc.returncode}:\n{plant.tail()}", file=sys.stderr)
             return 1
         # let the netem node's final statistics arrive
-        t_wait = time.monotonic() + 1.0
+        t_wait = time.monotonic() + (0.0 if stop.is_set() or args.mode == "realtime" else 1.0)
         while time.monotonic() < t_wait:
             mon.poll()
             st = mon.last_stats
@@ -265,6 +265,7 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         wall = float(r["wall_s"])
         dead = [int(x) for x in r["dead"]]
         plant_dropped = int(r["dropped"])
+        overruns = int(r["overruns"]) if "overruns" in r.files else 0
     vh = np.where(np.isfinite(vhat), vhat, nu)  # a dead agent reports no v_hat
     m = compute_metrics(t=t, eta=eta, eta_d=etad, nu=nu, v_hat=vh, tau=tau, delta=sc.delta, adjacency=sc.adjacency,
                         b=sc.b, edges=sc.edges, h=run.h, diverged=diverged, wall_s=wall)
@@ -287,6 +288,7 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         samples = sum(tm.samples for tm in mon.telemetry.values())
         missed = sum(tm.missed for tm in mon.telemetry.values())
         m["missed_deadlines"] = int(missed)
+        m["plant_overruns"] = overruns
         m["missed_ratio"] = float(missed / (samples + missed)) if samples + missed else None
     return m
 

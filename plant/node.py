@@ -181,6 +181,7 @@ class PlantNode:
                     if left <= 0:
                         break
                     self._drain(timeout=min(left, 0.05))
+                self._drain(timeout=0.0)  # a late tick still takes the tau that has arrived
                 self._update_dead()
                 tau = self.latest_tau.copy()
                 vhat = self.latest_vhat.copy()
@@ -212,6 +213,7 @@ class PlantNode:
                 wall_s=wall, steps=k,
                 dead=np.array(sorted(i + 1 for i in self.dead), dtype=int),
                 dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
+                overruns=self.overruns,
             )
         return 0 if (k >= steps or diverged or forever) else (0 if self.stop else 1)
 
