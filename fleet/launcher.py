@@ -266,6 +266,7 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         dead = [int(x) for x in r["dead"]]
         plant_dropped = int(r["dropped"])
         overruns = int(r["overruns"]) if "overruns" in r.files else 0
+        late_taus = int(r["late_taus"]) if "late_taus" in r.files else 0
     vh = np.where(np.isfinite(vhat), vhat, nu)  # a dead agent reports no v_hat
     m = compute_metrics(t=t, eta=eta, eta_d=etad, nu=nu, v_hat=vh, tau=tau, delta=sc.delta, adjacency=sc.adjacency,
                         b=sc.b, edges=sc.edges, h=run.h, diverged=diverged, wall_s=wall)
@@ -289,6 +290,7 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         missed = sum(tm.missed for tm in mon.telemetry.values())
         m["missed_deadlines"] = int(missed)
         m["plant_overruns"] = overruns
+        m["late_taus"] = late_taus
         m["missed_ratio"] = float(missed / (samples + missed)) if samples + missed else None
     return m
 

@@ -25,6 +25,10 @@ from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise
 
 
+#: realtime: control periods the plant waits past its tick for a live agent's tau of the step
+REALTIME_GRACE = 5.0
+
+
 class PlantNode:
     def __init__(self, session, run, args, stop: StopFlag) -> None:
         self.s, self.run, self.args, self.stop = session, run, args, stop
@@ -53,6 +57,8 @@ class PlantNode:
         self.dead: dict[int, float] = {}
         self.pending: dict[int, dict[int, wire.Control]] = {}
         self.latest_tau = np.zeros((n, 6))
+        self.tau_step = np.full(n, -1)
+        self.late_taus = 0
         self.latest_vhat = np.full((n, 6), np.nan)
 
     # ---- messages ---------------------------------------------------------------------------
@@ -70,7 +76,9 @@ class PlantNode:
             if self.mode == "lockstep":
                 self.pending.setdefault(msg.step, {})[i] = msg
             else:
-                self.latest_tau[i] = msg.tau
+                if msg.step >= self.tau_step[i]:
+                    self.tau_step[i] = msg.step
+                    self.latest_tau[i] = msg.tau
                 if msg.v_hat is not None:
                     self.latest_vhat[i] = msg.v_hat
         for _, payload in self.cmd_in.drain():
@@ -182,6 +190,21 @@ class PlantNode:
                         break
                     self._drain(timeout=min(left, 0.05))
                 self._drain(timeout=0.0)  # a late tick still takes the tau that has arrived
+                # the controller tolerates no input delay (a tau applied one sample late diverges the
+                # paper's case within 0.2 s), so wait up to REALTIME_GRACE periods for a live agent's
+                # tau of this step and let the clock slip, rather than integrate with a stale input
+                grace_end = time.perf_counter() + REALTIME_GRACE * h
+                while not self.stop and time.perf_counter() < grace_end:
+                    alive = self._update_dead()
+                    late = [i for i in range(n) if (i + 1) in alive and self.tau_step[i] < k]
+                    if not late:
+                        break
+                    self._drain(timeout=min(0.005, h))
+                else:
+                    if not self.stop:
+                        self.late_taus += 1
+                if time.perf_counter() > next_tick + h:
+                    next_tick = time.perf_counter()
                 self._update_dead()
                 tau = self.latest_tau.copy()
                 vhat = self.latest_vhat.copy()
@@ -213,7 +236,7 @@ class PlantNode:
                 wall_s=wall, steps=k,
                 dead=np.array(sorted(i + 1 for i in self.dead), dtype=int),
                 dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
-                overruns=self.overruns,
+                overruns=self.overruns, late_taus=self.late_taus,
             )
         return 0 if (k >= steps or diverged or forever) else (0 if self.stop else 1)
 
