@@ -8,6 +8,7 @@ Runs are at 100 Hz control (the plant keeps its 1 kHz RK4).
 
 from __future__ import annotations
 
+from pathlib import Path
 import math
 import re
 
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 
 from agents.neighbours import NeighbourTable, StalePolicy
-from conftest import PAPER_TOML
+PAPER_TOML = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 
 HZ = 100.0
 H = 1.0 / HZ

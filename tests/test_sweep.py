@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import PAPER_TOML
+PAPER_TOML = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 from fleet import sweep
 
 FAST = ["--t-end", "2", "--control-rate", "100", "--no-progress"]
