@@ -99,6 +99,11 @@ class AgentNode:
         self.formation_version = f.version
 
     # ---- one control sample ----------------------------------------------------------------------
+    def _rx(self, payload: bytes) -> None:
+        b = self.rx_dec.decode(payload)
+        if b is not None and b.dst == self.me + 1:
+            self._bundle(b)
+
     def _bundle(self, bundle: wire.PoseBundle) -> None:
         for p in bundle.poses:
             if 1 <= p.src <= self.n and p.src - 1 != self.me:
@@ -219,9 +224,7 @@ class AgentNode:
                 continue
             payload = self.state_in.get(self.state_key)
             for _, p in self.rx_in.drain():
-                b = self.rx_dec.decode(p)
-                if b is not None and b.dst == self.me + 1:
-                    self._bundle(b)
+                self._rx(p)
             if payload is None:
                 continue
             st = self.state_dec.decode(payload)
@@ -250,9 +253,7 @@ class AgentNode:
         nbrs = np.nonzero(self.base_w > 0)[0]
         while True:
             for _, p in self.rx_in.drain():
-                b = self.rx_dec.decode(p)
-                if b is not None and b.dst == self.me + 1:
-                    self._bundle(b)
+                self._rx(p)
             if np.all(self.table.t_sent[nbrs] >= t):
                 return
             left = deadline - time.perf_counter()
@@ -260,9 +261,7 @@ class AgentNode:
                 return
             item = self.rx_in.get(timeout=left)
             if item is not None:
-                b = self.rx_dec.decode(item[1])
-                if b is not None and b.dst == self.me + 1:
-                    self._bundle(b)
+                self._rx(item[1])
 
 
 def main(argv: list[str] | None = None) -> int:
