@@ -45,19 +45,30 @@ def descendants(root: int) -> list[int]:
 
 
 def renice_browser(nice: int = BROWSER_NICE) -> int:
-    """Lower the priority of the chromium processes this test process started (by pid).
-    Renderers forked later by the zygote inherit it. Returns how many were reniced."""
+    """Tame the chromium processes this test process started (found by pid, as descendants):
+    every thread gets niceness ``nice`` and, on a machine with more than one CPU, is pinned to
+    the last CPU. Software WebGL (SwiftShader) otherwise renders as many frames as it can on
+    every core, and a realtime fleet next to it misses its deadlines. Threads created later
+    inherit both from their creator. Returns the number of threads changed."""
+    ncpu = os.cpu_count() or 1
+    cpus = {ncpu - 1} if ncpu > 1 else None
     count = 0
     for pid in descendants(os.getpid()):
         try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
-            if b"chromium" not in cmd:
+            if b"chromium" not in Path(f"/proc/{pid}/cmdline").read_bytes():
                 continue
-            if os.getpriority(os.PRIO_PROCESS, pid) < nice:
-                os.setpriority(os.PRIO_PROCESS, pid, nice)
-                count += 1
-        except (OSError, PermissionError):
+            tids = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
+        except OSError:
             continue
+        for tid in tids:
+            try:
+                if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                    os.setpriority(os.PRIO_PROCESS, tid, nice)  # per thread on Linux
+                if cpus is not None and os.sched_getaffinity(tid) != cpus:
+                    os.sched_setaffinity(tid, cpus)
+                count += 1
+            except (OSError, PermissionError):
+                continue
     return count
 
 
@@ -72,6 +83,7 @@ class ViewerPage:
         # viser's "Software WebGL rendering detected" toast covers part of the scene (and its
         # container has caught clicks meant for the panel): hide it
         self.page.add_style_tag(content="#webgl-software-rendering { display: none !important; }")
+        renice_browser()  # (a navigation may start a new renderer process)
         self.page.get_by_label("Delta x (m)").wait_for(timeout=GUI_READY_S * 1000)
 
     def close(self) -> None:
@@ -83,9 +95,14 @@ class ViewerPage:
         machine: an anonymous <div> over viser's panel), report what covers it and deliver
         the click event to the element directly."""
         try:
-            locator.click(timeout=10_000)
+            locator.click(timeout=15_000)
             return
         except Exception as exc:  # noqa: BLE001
+            try:  # a slow page: the click did land (the dropdown opened) but "stable" timed out
+                if locator.get_attribute("aria-expanded", timeout=2000) == "true":
+                    return
+            except Exception:  # noqa: BLE001
+                pass
             js = """e => { const r = e.getBoundingClientRect();
                 const t = document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2);
                 return JSON.stringify(r) + " covered by " + (t ? t.outerHTML.slice(0, 300) : "nothing"); }"""
