@@ -137,7 +137,7 @@ class ViewerNode:
         server: Any = None,
         rate_hz: float = 20.0,
         silent_after_s: float = SILENT_AFTER_S,
-        trail_seconds: float = 20.0,
+        trail_seconds: float = 10.0,
         plot_window_s: float = 30.0,
         clock=time.monotonic,
     ) -> None:

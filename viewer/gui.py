@@ -388,7 +388,7 @@ class FleetGui:
             if se is not None:
                 lines.append(f"shape error (RMS over edges) **{se:.3f}**")
             lines.append("")
-            lines.append("| agent | state | controller | \\|e\\| | fv | jitter ms | dropped |")
+            lines.append("| agent | state | law | \\|e\\| | ver. | jitter ms | drops |")
             lines.append("|---|---|---|---:|---:|---:|---:|")
             for i in range(1, node.n + 1):
                 v = node.vessels.get(i)

@@ -46,6 +46,7 @@ PALETTE = (
     (140, 86, 75), (227, 119, 194), (23, 190, 207), (188, 189, 34), (127, 127, 127),
 )
 FIN_COLOUR = (70, 74, 84)
+HULL_MATERIAL = "toon5"
 
 VesselStatus = str  # "ok" | "silent" | "dead" | "unknown"
 
@@ -225,7 +226,7 @@ class FleetScene:
         self._vis_cache: dict[int, bool] = {}
         self.anchor: np.ndarray | None = None
         self._aimed: set[int] = set()
-        self.view_distance = max(14.0, 2.0 * float(spacing))
+        self.view_distance = max(14.0, 1.7 * float(spacing))
         self._trails: list[deque[tuple[float, np.ndarray]]] = [deque() for _ in range(self.n)]
         self._last_t: float | None = None
         self._last_trail_send = -math.inf
@@ -257,7 +258,7 @@ class FleetScene:
         self._colours = colours
         self.hulls = sc.add_batched_meshes_simple(
             "/fleet/hulls", hull.vertices, hull.faces, batched_wxyzs=ident, batched_positions=far,
-            batched_colors=colours, material="standard", flat_shading=False, lod="off",
+            batched_colors=colours, material=HULL_MATERIAL, flat_shading=False, lod="off",
             cast_shadow=False, receive_shadow=False,
         )
         self.fins = sc.add_batched_meshes_simple(
@@ -512,7 +513,7 @@ class FleetScene:
             self.root.position = tuple(-self.anchor)
 
     def _default_offset_for(self, spacing: float) -> np.ndarray:
-        return self._default_offset(max(14.0, 2.0 * float(spacing)))
+        return self._default_offset(max(14.0, 1.7 * float(spacing)))
 
     def _default_offset(self, distance: float | None = None) -> np.ndarray:
         dist = distance or self.view_distance

@@ -21,7 +21,7 @@ from browserutil import CHROMIUM, CHROMIUM_ARGS, ViewerPage, colourful_fraction,
 OUT = fp.ROOT / "docs" / "img" / "viewer.png"
 
 
-def readme_screenshot(vp: ViewerPage, path: Path, *, settle_s: float = 8.0) -> Path:
+def readme_screenshot(vp: ViewerPage, path: Path, *, settle_s: float = 1.5) -> Path:
     """Tidy the page (no toasts; Formation, Run info and the plots open, Links folded) and save
     a screenshot of the whole window."""
     page = vp.page
@@ -70,6 +70,17 @@ def _one(args) -> bool:
                         return False
                     time.sleep(1.0)
                 vp.page.wait_for_timeout(args.trail * 1000)
+                # show the tools at work: a lossy, delayed link (its colour) and a new shape on
+                # its way (the translucent slots lead the vessels)
+                vp.select("Link", "3->4")
+                vp.fill("Delay (ms)", "80")
+                vp.fill("Loss (%)", "30")
+                vp.click("Apply link")
+                vp.text_visible(r"netem applied #\d+ '3->4: delay 80ms loss 30%'", timeout=30)
+                vp.select("Preset", "diamond")
+                vp.click("Apply preset")
+                vp.text_visible(r"applied by 4/4 agents", timeout=30)
+                vp.page.wait_for_timeout(args.settle * 1000)
                 if not demo.alive():
                     print(f"the demo exited: {demo.stderr()}", file=sys.stderr)
                     return False
@@ -88,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wait", type=float, default=20.0,
                     help="wall seconds to let the fleet converge before the browser opens")
     ap.add_argument("--trail", type=float, default=15.0, help="wall seconds of trail and plots after that")
+    ap.add_argument("--settle", type=float, default=0.0,
+                    help="wall seconds between the new shape and the picture (the slots lead the vessels)")
     ap.add_argument("--attempts", type=int, default=3)
     args = ap.parse_args(argv)
     for attempt in range(1, args.attempts + 1):
