@@ -181,15 +181,16 @@ def test_e2e_delta_edit_reaches_every_agent_and_the_fleet_takes_the_shape(demo, 
     new = SC.delta.copy()
     new[1, 2, :3] = [-14.0, 3.0, 0.0]
     new[2, 1, :3] = [14.0, -3.0, 0.0]
+    s_pub = w.shape(new)
+    assert s_pub > 0.5, s_pub  # the fleet was not in the new shape when it was sent
     # every agent applies it (its telemetry), and the page says so
     w.until(lambda: bool(np.all(w.fv >= form.version)), 30, "every agent to report the version")
     vp.text_visible(rf"version {form.version} applied by 4/4 agents", timeout=30)
     # the fleet takes the new shape within 20 s of simulated time
-    assert w.shape(new) > 0.5  # it was not there already
     w.until(lambda: w.shape(new) < 0.5 or w.sim_t() - t_pub > 20.0, 180, "20 s of simulated time")
     t_done = w.sim_t()
     assert w.shape(new) < 0.5, f"shape error {w.shape(new):.3f} after {t_done - t_pub:.1f} s of simulated time"
-    print(f"shape error {w.shape(new):.3f} < 0.5 after {t_done - t_pub:.2f} s of simulated time")
+    print(f"shape error {s_pub:.2f} -> {w.shape(new):.3f} (< 0.5) within {t_done - t_pub:.2f} s of simulated time")
     if screenshot_path is not None:
         from screenshot import readme_screenshot
 
