@@ -26,6 +26,11 @@ from fleet.reference import pack
 from fleet.scenario import ScenarioError
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 
+#: realtime: samples behind the reported jitter/latency percentiles (20 s at 100 Hz). np.percentile on a
+#: 20000-sample deque cost 0.87 ms per call, twice per telemetry message at 20 Hz: 3.5 % of a core per
+#: agent, on the process that is CPU-bound in realtime; 2000 samples cost 0.09 ms.
+TIMING_WINDOW = 2000
+
 #: realtime: how long (in control periods) an agent waits for its neighbours' poses of the same sample
 FRESH_WAIT = 0.4
 
@@ -63,8 +68,8 @@ class AgentNode:
         self.tx_pub = declare_lockstep_publisher(session, keys.pose_tx(run=self.rid, vessel=me1))
         self.tau_pub = declare_lockstep_publisher(session, keys.control(run=self.rid, vessel=me1))
         self.tel_pub = session.declare_publisher(keys.telemetry(run=self.rid, vessel=me1))
-        self.lateness = deque(maxlen=20000)
-        self.latency = deque(maxlen=20000)
+        self.lateness = deque(maxlen=TIMING_WINDOW)
+        self.latency = deque(maxlen=TIMING_WINDOW)
         self.missed = 0
         self.ticks = 0
         self.last_tel = 0.0

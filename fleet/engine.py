@@ -24,7 +24,7 @@ from agents.neighbours import NeighbourTable, StalePolicy
 from fleet.reference import pack, reference_eval
 from fleet.scenario import RunSpec
 from plant.integrate import rk4_hold, saturate
-from plant.noise import SensorNoise
+from plant.noise import SensorNoise, draw_fleet
 
 #: |eta - eta^d| or |nu| above this counts as divergence (m, rad, m/s)
 DIVERGENCE_LIMIT = 1e4
@@ -173,7 +173,7 @@ def simulate(
     if links is None and stale is None:
         for k0 in range(0, steps, CHUNK):
             k1 = min(steps, k0 + CHUNK)
-            noise = np.stack([nz.draw(rows=k1 - k0) for nz in noises], axis=1)
+            noise = draw_fleet(noises, rows=k1 - k0)
             stop, x, state = _run_ideal(
                 k0, k1, h, run.substeps, x, state, run.gains, noise, traj, run.offsets, weights, sc.delta, b,
                 p.m_diag, p.d_diag, p.restoring, p.tau_max, run.dist, run.current,
@@ -208,7 +208,7 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
     nbrs = [np.nonzero(sc.adjacency[i] > 0)[0] for i in range(n)]
     for k in range(steps):
         t = k * h
-        noise = np.stack([nz.draw(rows=1)[0] for nz in noises], axis=0)
+        noise = draw_fleet(noises)[0]
         meas = measure(x, noise)
         ref = reference_all(traj, run.offsets, t)
         if links is None:

@@ -22,7 +22,7 @@ from fleet.reference import pack
 from fleet.scenario import ScenarioError
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 from plant.integrate import rk4_hold, saturate
-from plant.noise import SensorNoise
+from plant.noise import SensorNoise, draw_fleet
 
 
 #: realtime: control periods the plant waits past its tick for a live agent's tau of the step
@@ -169,7 +169,7 @@ class PlantNode:
         clock_every = max(1, int(round(run.control_hz / 20.0)))
         while (forever or k < steps) and not self.stop:
             t = k * h
-            noise = np.stack([nz.draw(rows=1)[0] for nz in self.noises], axis=0)
+            noise = draw_fleet(self.noises)[0]
             meas = measure(self.x, noise)
             self._update_dead()
             self.publish_states(k, t, meas)

@@ -25,3 +25,9 @@ class SensorNoise:
         if not self.enabled:
             return np.zeros((rows, 12))
         return self._rng.standard_normal((rows, 12)) * self.sigma
+
+
+def draw_fleet(noises: list[SensorNoise], *, rows: int = 1) -> np.ndarray:
+    """The next `rows` samples of every vessel, (rows x N x 12): the one place that fixes how the
+    per-vessel streams are consumed, shared by the engine and the plant node so their noise agrees."""
+    return np.stack([nz.draw(rows=rows) for nz in noises], axis=1)
