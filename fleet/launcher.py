@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fleet.cli import add_run_options, run_spec_from_args
+from fleet.nodeutil import pace_value
 from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
 
@@ -129,7 +130,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"))
     p.add_argument("--run", default=None, help="run id (default: run-<pid>)")
     p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
-    p.add_argument("--forever", action="store_true", help="realtime: run until stopped")
+    p.add_argument("--forever", action="store_true", help="run until stopped (t_end is the length of the record kept)")
+    p.add_argument("--pace", type=pace_value, default=0.0, metavar="X",
+                   help="lockstep: at most X times real time (0 = as fast as possible; same result)")
     p.add_argument("--telemetry-hz", type=float, default=20.0)
     p.add_argument("--start-timeout", type=float, default=120.0)
     args = p.parse_args(argv)
@@ -156,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
             common += [flag, str(val)]
     if args.forever:
         common.append("--forever")
+    if args.pace:
+        common += ["--pace", repr(args.pace)]
     children: list[Child] = []
     stop = threading.Event()
 

@@ -18,6 +18,17 @@ from fleet import keys
 from fleet.session import add_zenoh_args
 
 
+def pace_value(text: str) -> float:
+    """argparse type of ``--pace``: a finite number >= 0 (times real time; 0 = unpaced)."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not (x >= 0 and x < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return x
+
+
 def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """The options every node takes: the run's options (as `fleet sim`), the run id, the mode, zenoh flags."""
     from fleet.cli import add_run_options
@@ -27,7 +38,9 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--run", default="default", help="run id: every key lives under fleet/<run>/")
     p.add_argument("--time-mode", default="lockstep", choices=("lockstep", "realtime"), dest="time_mode",
                    help="lockstep (deterministic, sim time) or realtime (wall clock)")
-    p.add_argument("--forever", action="store_true", help="realtime: run until stopped (ignore t_end)")
+    p.add_argument("--forever", action="store_true", help="run until stopped (ignore t_end; the plant keeps a ring buffer)")
+    p.add_argument("--pace", type=pace_value, default=0.0, metavar="X",
+                   help="lockstep: at most X times real time (0 = as fast as possible; the result is the same)")
     p.add_argument("--telemetry-hz", type=float, default=20.0, help="telemetry rate (sim Hz in lockstep, wall Hz in realtime)")
     p.add_argument("--start-timeout", type=float, default=120.0, help="s to wait for the other nodes")
     add_zenoh_args(p)

@@ -157,8 +157,11 @@ class PlantNode:
             return 1
         self.started = True
         run, n, h = self.run, self.n, self.run.h
-        forever = self.mode == "realtime" and self.args.forever
+        forever = bool(self.args.forever)
         steps = run.steps
+        pace = float(getattr(self.args, "pace", 0.0) or 0.0)
+        paced = self.mode == "lockstep" and pace > 0
+        pace_period = h / pace if paced else 0.0
         cap = steps  # with --forever: a ring buffer of the last t_end seconds
         rec = {k: np.full((cap, n, 6), np.nan) for k in ("eta", "nu", "tau", "v_hat", "eta_d")}
         p = run.plant
@@ -169,6 +172,15 @@ class PlantNode:
         clock_every = max(1, int(round(run.control_hz / 20.0)))
         while (forever or k < steps) and not self.stop:
             t = k * h
+            if paced:  # a lockstep paced to at most `pace` x real time: the same steps, later
+                next_tick += pace_period
+                while not self.stop:
+                    left = next_tick - time.perf_counter()
+                    if left <= 0:
+                        break
+                    self._drain(timeout=min(left, 0.05))
+                if time.perf_counter() - next_tick > pace_period:  # behind: slip, never burst
+                    next_tick = time.perf_counter()
             noise = draw_fleet(self.noises)[0]
             meas = measure(self.x, noise)
             self._update_dead()
