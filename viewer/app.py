@@ -137,6 +137,7 @@ class ViewerNode:
         rate_hz: float = 20.0,
         silent_after_s: float = SILENT_AFTER_S,
         trail_seconds: float = 10.0,
+        trails: bool = True,
         plot_window_s: float = 30.0,
         clock=time.monotonic,
     ) -> None:
@@ -146,6 +147,7 @@ class ViewerNode:
         self.rate_hz = float(rate_hz)
         self.silent_after_s = float(silent_after_s)
         self.trail_seconds = float(trail_seconds)
+        self.trails = bool(trails)
         self.plot_window_s = float(plot_window_s)
         self.now = clock
         self.scenario = scenario
@@ -736,6 +738,9 @@ class ViewerNode:
         if self.scene is None:
             return
         fr = self.frame()
+        if not self.server.get_clients():  # nobody watching: keep the history, send nothing
+            self.scene.collect(fr)
+            return
         self.scene.update(fr)
         if self._tick % 2 == 0:
             self.scene.follow_camera(list(self.server.get_clients().values()), fr.eta)
@@ -783,9 +788,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="reference mode of the formations this viewer sends (default: the scenario's)")
     p.add_argument("--port", type=int, default=8080, help="HTTP port of the viewer (default 8080)")
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1 only)")
-    p.add_argument("--rate", type=float, default=20.0, help="scene update rate, Hz")
+    p.add_argument("--rate", type=positive_rate, default=20.0, help="scene update rate, Hz (default 20)")
+    p.add_argument("--no-trails", dest="trails", action="store_false", help="start with the trails hidden")
     add_zenoh_args(p)
     return p
+
+
+def positive_rate(text: str) -> float:
+    """argparse type of ``--rate``: a finite number of Hz in (0, 1000]."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a rate in Hz, got {text!r}") from None
+    if not 0 < x <= 1000:
+        raise argparse.ArgumentTypeError(f"expected a rate in (0, 1000] Hz, got {text!r}")
+    return x
 
 
 def start_viser(host: str, port: int):
@@ -816,7 +833,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     return run_viewer(
         config=config, run=args.run, scenario=scenario, reference=args.reference, host=args.host,
-        port=args.port, rate=args.rate, prog="fleet viewer",
+        port=args.port, rate=args.rate, trails=args.trails, prog="fleet viewer",
     )
 
 
@@ -835,7 +852,7 @@ def warm_up(scenario) -> None:
 
 
 def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, rate: float = 20.0,
-               prog: str = "fleet viewer", stop: threading.Event | None = None, on_ready=None,
+               trails: bool = True, prog: str = "fleet viewer", stop: threading.Event | None = None, on_ready=None,
                server=None) -> int:
     """Open the session and the web server (unless ``server`` is given: a started
     ``viser.ViserServer``, which is then stopped here too), loop until SIGTERM/SIGINT (or
@@ -862,7 +879,8 @@ def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, r
                 except Exception as exc:  # noqa: BLE001
                     print(f"{prog}: cannot start the web server on {host}:{port}: {exc}", file=sys.stderr)
                     return 1
-            node = ViewerNode(session, run=run, scenario=scenario, reference=reference, server=server, rate_hz=rate)
+            node = ViewerNode(session, run=run, scenario=scenario, reference=reference, server=server, rate_hz=rate,
+                              trails=trails)
             real_port = server.get_port()
             shown = "127.0.0.1" if host in ("127.0.0.1", "localhost") else host
             url = f"http://{shown}:{real_port}"

@@ -2,11 +2,14 @@
 
     fleet demo [SCENARIO] [--port 8080] [--host 127.0.0.1] [--controller blc|lc|lsmc]
                [--reference shared|slots] [--case nominal|disturbance|noise]
+               [--mode realtime|lockstep] [--pace X] [--rate HZ] [--no-trails]
 
 Picks a free router port on 127.0.0.1, starts ``fleet run SCENARIO --mode realtime --reference
 slots --forever --run demo-<pid> --port <router port> --control-rate 100`` as a child (a fresh interpreter), waits for
 its ``fleet ready`` line, then runs the viewer in this process, connected to that router, and prints
-the URL to open. Ctrl-C or SIGTERM stops the viewer, then the fleet (SIGTERM, wait, SIGKILL of its
+the URL to open. ``--mode lockstep --pace X`` runs the deterministic lockstep fleet instead, paced
+to at most X times real time (default 1): the same fleet whatever the machine's load, only slower
+on a busy one (the browser tests use it). Ctrl-C or SIGTERM stops the viewer, then the fleet (SIGTERM, wait, SIGKILL of its
 process group): nothing is left behind. If the fleet dies, the demo says so and exits non-zero.
 
 The default scenario is the paper's (``scenarios/paper.toml`` in the repository).
@@ -25,6 +28,7 @@ import threading
 import time
 from pathlib import Path
 
+from fleet.nodeutil import pace_value
 from fleet.session import free_tcp_port, make_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,6 +41,8 @@ __all__ = ["main", "build_parser", "FleetChild"]
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from viewer.app import positive_rate
+
     p = argparse.ArgumentParser(prog="fleet demo", description="Start a realtime fleet and the web viewer.")
     p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: the paper's)")
     p.add_argument("--port", type=int, default=8080, help="HTTP port of the viewer (default 8080)")
@@ -48,6 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-rate", type=float, default=DEMO_CONTROL_HZ,
                    help=f"control rate, Hz (default {DEMO_CONTROL_HZ:g}: a realtime rate a laptop keeps with "
                         "one process per agent; the paper's 1 kHz is for lockstep and `fleet sim`)")
+    p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
+                   help="realtime (default) or lockstep: deterministic, paced by --pace")
+    p.add_argument("--pace", type=pace_value, default=1.0, metavar="X",
+                   help="lockstep: at most X times real time (default 1; 0 = as fast as possible)")
+    p.add_argument("--rate", type=positive_rate, default=20.0, help="scene update rate of the viewer, Hz (default 20)")
+    p.add_argument("--no-trails", dest="trails", action="store_false", help="start with the trails hidden")
     p.add_argument("--router-port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, help="seconds to wait for the fleet")
     return p
@@ -128,12 +140,14 @@ def main(argv: list[str] | None = None) -> int:
     rid = f"demo-{os.getpid()}"
     endpoint = f"tcp/127.0.0.1:{rport}"
     fleet_argv = [
-        sys.executable, "-m", "fleet.cli", "run", str(args.scenario), "--mode", "realtime", "--reference",
+        sys.executable, "-m", "fleet.cli", "run", str(args.scenario), "--mode", args.mode, "--reference",
         args.reference, "--forever", "--run", rid, "--port", str(rport), "--controller", args.controller,
         "--case", args.case,
     ]
     if args.control_rate is not None:
         fleet_argv += ["--control-rate", str(args.control_rate)]
+    if args.mode == "lockstep" and args.pace:
+        fleet_argv += ["--pace", repr(args.pace)]
 
     # the viewer's one-off work (imports, compiled trajectory, meshes, the web server) before the
     # fleet starts: a realtime fleet must not be starved of CPU in its first seconds
@@ -175,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
         watch.died = False  # type: ignore[attr-defined]
         threading.Thread(target=watch, daemon=True).start()
         rc = run_viewer(config=config, run=rid, scenario=scenario, reference=args.reference, host=args.host,
-                        port=args.port, prog="fleet demo", stop=stop, server=server)
+                        port=args.port, rate=args.rate, trails=args.trails, prog="fleet demo", stop=stop,
+                        server=server)
         if watch.died:  # type: ignore[attr-defined]
             rc = 1
     finally:

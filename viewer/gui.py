@@ -124,7 +124,7 @@ class FleetGui:
             self._init_plots(gui, n)
         with gui.add_folder("View", expand_by_default=False):
             self.follow = gui.add_checkbox(LABELS["follow"], True)
-            self.show_trails = gui.add_checkbox("Show trails", True)
+            self.show_trails = gui.add_checkbox("Show trails", bool(getattr(node, "trails", True)))
             self.show_slots = gui.add_checkbox("Show slots", True)
             self.show_links = gui.add_checkbox("Show links", True)
             self.show_axes = gui.add_checkbox("Show body axes", True)

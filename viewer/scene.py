@@ -5,10 +5,21 @@ scene's up direction is -z so depth grows downwards on screen. A vessel's body f
 y starboard, z down (Fossen), its attitude the zyx Euler angles (phi, theta, psi) of eta.
 
 Only the viewer's update loop calls :meth:`FleetScene.update` (it owns the scene); every frame
-is sent inside one ``server.atomic()`` block. Hulls, fins, ghost slots and body axes are batched
-handles (one node each for the whole fleet), links and trails are one line-segment node each;
-only the labels are per vessel. Pure helpers (:func:`quat_wxyz_zyx`, :func:`link_colour`,
-:func:`hull_mesh`, ...) are importable without a server.
+is sent inside one ``server.atomic()`` block.
+
+One consistent frame, also in a slow browser: each vessel is a frame node ``/fleet/vessel/<i>``
+(its body axes) whose hull, fins and label are children, and per frame only that node's pose
+(position, wxyz) is sent. viser's client applies pose updates to the three.js objects in its render
+loop, but prop updates (e.g. the instance positions of a batched mesh) through a React re-render,
+which a starved browser runs seconds late: with batched hulls and pose-positioned labels a busy
+page drew each label metres ahead of its hull. Now hull, fins, axes and label move together by
+construction, and the page shows the newest pose it has (the server's buffer coalesces unsent
+updates per node and property, so a slow client skips frames instead of queueing them). The ghost
+slots are one batched mesh under the slot frame ``/fleet/slots/frame`` (moved by its pose), with the
+offsets h_i as instance positions, re-sent only when the formation or the reference attitude
+changes. Links and trails are one line-segment node each (props: they may lag a slow page).
+Pure helpers (:func:`quat_wxyz_zyx`, :func:`link_colour`, :func:`hull_mesh`, ...) are importable
+without a server.
 """
 
 from __future__ import annotations
@@ -234,6 +245,7 @@ class FleetScene:
         self._last_centroid: np.ndarray | None = None
         self._labels_text = [""] * self.n
         self._status = ["unknown"] * self.n
+        self._axes_shown = True
         self._frame_count = 0
         self._build(spacing)
 
@@ -252,35 +264,35 @@ class FleetScene:
         self.server.initial_camera.up = (0.0, 0.0, -1.0)
         L = self.hull_length
         hull, fins = hull_mesh(L), fin_mesh(L)
-        far = np.tile([[0.0, 0.0, 1e4]], (n, 1))  # off-screen until the first state arrives
         ident = np.tile([[1.0, 0.0, 0.0, 0.0]], (n, 1))
         colours = np.array([vessel_colour(i + 1) for i in range(n)], dtype=np.uint8)
         self._colours = colours
-        self.hulls = sc.add_batched_meshes_simple(
-            "/fleet/hulls", hull.vertices, hull.faces, batched_wxyzs=ident, batched_positions=far,
-            batched_colors=colours, material=HULL_MATERIAL, flat_shading=False, lod="off",
-            cast_shadow=False, receive_shadow=False,
-        )
-        self.fins = sc.add_batched_meshes_simple(
-            "/fleet/fins", fins.vertices, fins.faces, batched_wxyzs=ident, batched_positions=far,
-            batched_colors=np.tile(np.array(FIN_COLOUR, dtype=np.uint8), (n, 1)), lod="off",
-            cast_shadow=False, receive_shadow=False,
-        )
-        self.ghosts = sc.add_batched_meshes_simple(
-            "/fleet/slots/ghosts", hull.vertices, hull.faces, batched_wxyzs=ident, batched_positions=far,
-            batched_colors=colours, opacity=0.28, lod="off", cast_shadow=False, receive_shadow=False,
-        )
-        self.axes = sc.add_batched_axes(
-            "/fleet/axes", batched_wxyzs=ident, batched_positions=far,
-            axes_length=0.55 * L, axes_radius=0.02 * L,
-        )
+        self.vessel_frames = []
+        self.hull_meshes = []
         self.labels = []
         for i in range(1, n + 1):
-            lab = sc.add_label(
-                f"{keys.scene_name(i)}/label", f"{i}", position=(0.0, 0.0, 1e4),
+            base = keys.scene_name(i)
+            self.vessel_frames.append(sc.add_frame(
+                base, show_axes=True, axes_length=0.55 * L, axes_radius=0.02 * L, origin_radius=0.001,
+                position=(0.0, 0.0, 1e4),
+            ))
+            self.hull_meshes.append(sc.add_mesh_simple(
+                f"{base}/hull", hull.vertices, hull.faces, color=vessel_colour(i), material=HULL_MATERIAL,
+                flat_shading=False, cast_shadow=False, receive_shadow=False,
+            ))
+            sc.add_mesh_simple(f"{base}/fins", fins.vertices, fins.faces, color=FIN_COLOUR,
+                               cast_shadow=False, receive_shadow=False)
+            self.labels.append(sc.add_label(
+                f"{base}/label", f"{i}", position=(0.0, 0.0, -0.35 * L),
                 font_size_mode="screen", font_screen_scale=1.1, anchor="bottom-center",
-            )
-            self.labels.append(lab)
+            ))
+        self.slot_frame = sc.add_frame("/fleet/slots/frame", show_axes=False, position=(0.0, 0.0, 1e4))
+        self.ghosts = sc.add_batched_meshes_simple(
+            "/fleet/slots/frame/ghosts", hull.vertices, hull.faces, batched_wxyzs=ident,
+            batched_positions=np.zeros((n, 3)), batched_colors=colours, opacity=0.28, lod="off",
+            cast_shadow=False, receive_shadow=False,
+        )
+        self._ghost_key: tuple[bytes, bytes] | None = None
         self._labels_text = [f"{i}" for i in range(1, n + 1)]
         empty = np.zeros((1, 2, 3), dtype=np.float32)
         self.links = sc.add_line_segments("/fleet/links/health", empty, (0, 0, 0), thickness=0.09)
@@ -293,7 +305,6 @@ class FleetScene:
         self.ref_point = sc.add_icosphere(
             "/fleet/reference/point", radius=0.25, color=(60, 60, 70), position=(0.0, 0.0, 1e4)
         )
-        self.slot_frame = sc.add_frame("/fleet/slots/frame", show_axes=False, position=(0.0, 0.0, 1e4))
         self.gizmo = sc.add_transform_controls(
             "/fleet/slots/frame/gizmo", scale=2.5, disable_rotations=True, depth_test=False,
             visible=False,
@@ -351,32 +362,32 @@ class FleetScene:
             return None
         return pos[ok].mean(axis=0)
 
-    def update(self, frame: SceneFrame) -> None:
-        """Draw one frame (batched, inside ``server.atomic()``)."""
+    def collect(self, frame: SceneFrame) -> None:
+        """Keep the frame's history (trails, sim-time sampled; a time going back clears them)
+        without drawing: the viewer calls this when no browser is connected."""
         eta = np.asarray(frame.eta, dtype=float)
-        n = self.n
         known = np.all(np.isfinite(eta), axis=1)
         if self._last_t is not None and frame.t + 1e-9 < self._last_t:
             self.reset_trails()  # reset of the plant: time went back
         self._last_t = frame.t
-        pos = np.where(known[:, None], eta[:, :3], np.array([0.0, 0.0, 1e4]))
-        att = np.where(known[:, None], eta[:, 3:6], 0.0)
-        wxyz = quats_wxyz_zyx(att)
-        status = list(frame.status)
-        colours = self._colours.copy()
-        fin_col = np.tile(np.array(FIN_COLOUR, dtype=np.uint8), (n, 1))
-        for k, st in enumerate(status):
-            if st in ("silent", "dead"):
-                colours[k] = GREY
-                fin_col[k] = (150, 152, 158)
-        # trails (sim-time sampled)
-        for k in range(n):
+        for k in range(self.n):
             if known[k]:
                 tr = self._trails[k]
                 if not tr or frame.t - tr[-1][0] >= self.trail_dt:
                     tr.append((frame.t, eta[k, :3].copy()))
                 while tr and frame.t - tr[0][0] > self.trail_seconds:
                     tr.popleft()
+
+    def update(self, frame: SceneFrame) -> None:
+        """Draw one frame (inside ``server.atomic()``): one pose per vessel, see the module docstring."""
+        self.collect(frame)
+        eta = np.asarray(frame.eta, dtype=float)
+        n = self.n
+        known = np.all(np.isfinite(eta), axis=1)
+        pos = np.where(known[:, None], eta[:, :3], np.array([0.0, 0.0, 1e4]))
+        att = np.where(known[:, None], eta[:, 3:6], 0.0)
+        wxyz = quats_wxyz_zyx(att)
+        status = list(frame.status)
         h = np.asarray(frame.offsets, dtype=float)
         centre = None
         if frame.ref is not None:
@@ -386,24 +397,24 @@ class FleetScene:
             centre = c if c is not None else None
         self._frame_count += 1
         with self.server.atomic():
-            self.hulls.batched_positions = pos.astype(np.float32)
-            self.hulls.batched_wxyzs = wxyz.astype(np.float32)
-            self.fins.batched_positions = pos.astype(np.float32)
-            self.fins.batched_wxyzs = wxyz.astype(np.float32)
-            self.axes.batched_positions = pos.astype(np.float32)
-            self.axes.batched_wxyzs = wxyz.astype(np.float32)
+            for k in range(n):
+                vf = self.vessel_frames[k]
+                vf.position = tuple(pos[k])
+                vf.wxyz = tuple(wxyz[k])
             if status != self._status:
-                self.hulls.batched_colors = colours
-                self.fins.batched_colors = fin_col
+                for k, st in enumerate(status):
+                    if st != self._status[k]:
+                        self.hull_meshes[k].color = GREY if st in ("silent", "dead") else vessel_colour(k + 1)
                 self._status = status
             labels = list(frame.labels) if frame.labels is not None else [f"{k + 1}" for k in range(n)]
             for k in range(n):
-                lab = self.labels[k]
-                lab.position = tuple(pos[k] + np.array([0.0, 0.0, -0.35 * self.hull_length]))
                 if labels[k] != self._labels_text[k]:
-                    lab.text = labels[k]
+                    self.labels[k].text = labels[k]
                     self._labels_text[k] = labels[k]
-            self._vis(self.axes, self.show_axes)
+            if self._axes_shown != bool(self.show_axes):
+                self._axes_shown = bool(self.show_axes)
+                for vf in self.vessel_frames:
+                    vf.show_axes = self._axes_shown
             if self.show_links:
                 self._draw_links(pos, known, frame.links)
             else:
@@ -413,9 +424,13 @@ class FleetScene:
             # the ghosts show the desired shape around the fleet's centroid
             if centre is not None and h.shape == (n, 6):
                 ref_att = np.asarray(frame.ref[3:6]) if frame.ref is not None else np.zeros(3)
-                gpos = centre[None, :] + h[:, :3]
-                self.ghosts.batched_positions = gpos.astype(np.float32)
-                self.ghosts.batched_wxyzs = np.tile(quat_wxyz_zyx(*ref_att), (n, 1)).astype(np.float32)
+                gpos = h[:, :3].astype(np.float32)
+                gw = np.tile(quat_wxyz_zyx(*ref_att), (n, 1)).astype(np.float32)
+                key = (gpos.tobytes(), np.round(gw, 4).tobytes())
+                if key != self._ghost_key:  # props: sent only when the shape or the attitude changes
+                    self.ghosts.batched_positions = gpos
+                    self.ghosts.batched_wxyzs = gw
+                    self._ghost_key = key
                 self._vis(self.ghosts, self.show_slots and (frame.reference_mode == "slots" or frame.ref is None))
                 self.slot_frame.position = tuple(centre)
             if frame.ref is not None:
