@@ -35,6 +35,27 @@ TIMING_WINDOW = 2000
 FRESH_WAIT = 0.4
 
 
+class DelayWindow:
+    """Wall one-way delays (s) of one link, the newest TIMING_WINDOW of them, and how many in all."""
+
+    __slots__ = ("samples", "count")
+
+    def __init__(self) -> None:
+        self.samples: deque[float] = deque(maxlen=TIMING_WINDOW)
+        self.count = 0
+
+    def add(self, delay_s: float) -> None:
+        self.samples.append(max(0.0, delay_s))
+        self.count += 1
+
+    def summary(self) -> tuple[float, float, int] | None:
+        """(p50 ms, p99 ms, samples so far), or None before the first sample."""
+        if not self.samples:
+            return None
+        p50, p99 = np.percentile(self.samples, (50, 99))
+        return float(p50 * 1e3), float(p99 * 1e3), self.count
+
+
 class AgentNode:
     def __init__(self, session, run, args, stop: StopFlag) -> None:
         self.s, self.run, self.args, self.stop = session, run, args, stop
@@ -73,6 +94,8 @@ class AgentNode:
         self.missed = 0
         self.ticks = 0
         self.last_tel = 0.0
+        self.link_delay = {j: DelayWindow() for j in range(n) if j != i}  # j -> wall delay of link j->me
+        self.state_delay = DelayWindow()  # plant -> me
 
     @property
     def dropped(self) -> int:
@@ -110,8 +133,11 @@ class AgentNode:
             self._bundle(b)
 
     def _bundle(self, bundle: wire.PoseBundle) -> None:
+        now = time.time()
         for p in bundle.poses:
             if 1 <= p.src <= self.n and p.src - 1 != self.me:
+                if p.wall > 0:
+                    self.link_delay[p.src - 1].add(now - p.wall)
                 self.table.update(src=p.src - 1, t_sent=p.t, eta=np.asarray(p.eta), nu=np.asarray(p.nu))
 
     def _control(self, st: wire.VesselState) -> None:
@@ -153,6 +179,8 @@ class AgentNode:
             period_jitter_ms=float(np.percentile(self.lateness, 99) * 1e3) if self.lateness else None,
             state_to_tau_ms=float(np.percentile(self.latency, 50) * 1e3) if self.latency else None,
             dropped=self.dropped, samples=self.ticks, missed=self.missed,
+            link_delays={j + 1: s for j, d in self.link_delay.items() if (s := d.summary()) is not None},
+            state_delay=self.state_delay.summary(),
         )
         self.tel_pub.put(wire.encode(msg))
 
@@ -182,6 +210,8 @@ class AgentNode:
             st = self.state_dec.decode(item[1])
             if st is None or st.vessel != self.me + 1 or st.step < step:
                 continue
+            if st.wall > 0:
+                self.state_delay.add(time.time() - st.wall)
             return st
         return None
 
@@ -205,7 +235,8 @@ class AgentNode:
                 break
             k = st.step
             self.tx_pub.put(wire.encode(wire.Pose(
-                src=self.me + 1, step=k, t=st.t, seq=k, eta=st.eta_meas, nu=st.nu_meas)))
+                src=self.me + 1, step=k, t=st.t, seq=k, eta=st.eta_meas, nu=st.nu_meas, wall=time.time(),
+                plant_wall=st.wall)))
             b = self._next_bundle(k)
             if b is None:
                 break
@@ -235,6 +266,8 @@ class AgentNode:
             st = self.state_dec.decode(payload)
             if st is None or st.step <= last_step:
                 continue
+            if st.wall > 0:
+                self.state_delay.add(time.time() - st.wall)
             now = time.perf_counter()
             if last_t is not None:
                 gap = st.step - last_step
@@ -244,7 +277,8 @@ class AgentNode:
             self.ticks += 1
             last_step = st.step
             self.tx_pub.put(wire.encode(wire.Pose(
-                src=self.me + 1, step=st.step, t=st.t, seq=st.step, eta=st.eta_meas, nu=st.nu_meas)))
+                src=self.me + 1, step=st.step, t=st.t, seq=st.step, eta=st.eta_meas, nu=st.nu_meas,
+                wall=time.time(), plant_wall=st.wall)))
             self._await_neighbours(st.t, deadline=now + FRESH_WAIT * h)
             self._formation()
             self._control(st)

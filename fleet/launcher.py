@@ -1,7 +1,8 @@
 """`fleet run`: the multi-process emulator on one machine.
 
 Starts a router (tcp/127.0.0.1:PORT), the netem node, one agent process per vessel and the plant,
-each a fresh interpreter; supervises them; shows a status line on a terminal; stops everything on
+each a fresh interpreter (with ``--hosts FILE``: on the hosts the file names, network namespaces of
+this machine started with ``ip netns exec``, or, with ``--print``, the commands for each machine); supervises them; shows a status line on a terminal; stops everything on
 Ctrl-C / SIGTERM / the end of the run (SIGTERM, then SIGKILL after a grace period: no orphans);
 exits non-zero with a clear message if a node fails to start or dies (an agent's death is an
 experiment, not a failure: the run goes on and --json reports it).
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fleet.cli import add_run_options, run_spec_from_args
+from fleet.hosts import HostsError, load_hosts, plan_run
 from fleet.nodeutil import pace_value
 from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
@@ -35,7 +37,7 @@ class Child:
         self.name = name
         self.log_path = logdir / f"{name}.log"
         self.log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name == "router" else self.log,
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name.startswith("router") else self.log,
                                      stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True)
 
     def tail(self, lines: int = 15) -> str:
@@ -134,6 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pace", type=pace_value, default=0.0, metavar="X",
                    help="lockstep: at most X times real time (0 = as fast as possible; same result)")
     p.add_argument("--telemetry-hz", type=float, default=20.0)
+    p.add_argument("--hosts", default=None, metavar="FILE",
+                   help="TOML: which nodes run on which host (fleet/hosts.py); hosts that are network namespaces "
+                        "are started here with `ip netns exec` (as root), others need --print")
+    p.add_argument("--print", action="store_true", dest="print_only",
+                   help="with --hosts: print the command to run on each host and exit")
     p.add_argument("--start-timeout", type=float, default=120.0)
     args = p.parse_args(argv)
     try:
@@ -145,13 +152,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fleet run: {exc}", file=sys.stderr)
         return 2
     rid = args.run or f"run-{os.getpid()}"
-    port = args.port or free_tcp_port()
+    hosts = None
+    try:
+        if args.hosts:
+            hosts = load_hosts(args.hosts)
+            hosts.check_vessels(n=run.n)
+            if not hosts.local and not args.print_only:
+                raise HostsError(f"{args.hosts}: hosts without netns are other machines: use --print for "
+                                 f"the command to run on each")
+        elif args.print_only:
+            raise HostsError("--print needs --hosts FILE")
+    except HostsError as exc:
+        print(f"fleet run: {exc}", file=sys.stderr)
+        return 2
+    port = args.port or (None if hosts else free_tcp_port())
     endpoint = f"tcp/127.0.0.1:{port}"
-    logdir = Path(tempfile.mkdtemp(prefix=f"fleet-{rid}-"))
-    result = logdir / "result.npz"
     py = [sys.executable, "-m", "fleet.cli"]
     common = [args.scenario, "--controller", args.controller, "--case", args.case, "--run", rid,
-              "--time-mode", args.mode, "--connect", endpoint, "--telemetry-hz", str(args.telemetry_hz),
+              "--time-mode", args.mode, "--telemetry-hz", str(args.telemetry_hz),
               "--start-timeout", str(args.start_timeout)]
     for flag, val in (("--reference", args.reference), ("--t-end", args.t_end), ("--control-rate", args.control_rate),
                       ("--seed", args.seed), ("--netem", args.netem)):
@@ -161,6 +179,25 @@ def main(argv: list[str] | None = None) -> int:
         common.append("--forever")
     if args.pace:
         common += ["--pace", repr(args.pace)]
+    if args.print_only:
+        print(plan_run(hosts, n=run.n, run_id=rid, node_args=common, prog=["fleet"], result=f"fleet-{rid}.npz",
+                       port=port).text())
+        return 0
+    logdir = Path(tempfile.mkdtemp(prefix=f"fleet-{rid}-"))
+    result = logdir / "result.npz"
+    if hosts is not None:
+        plan = plan_run(hosts, n=run.n, run_id=rid, node_args=common, prog=py, result=str(result),
+                        monitor_socket=str(logdir / "router.sock"), port=port)
+        routers = [(ln.name, ln.local_argv()) for ln in plan.routers]
+        nodes = [(ln.name, ln.local_argv()) for ln in plan.nodes]
+        endpoint, mon_endpoint = plan.router_endpoint, plan.monitor_endpoint
+    else:
+        routers = [("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid])]
+        conn = ["--connect", endpoint]
+        nodes = ([("netem", py + ["netem"] + common + conn)]
+                 + [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
+                 + [("plant", py + ["plant"] + common + conn + ["--result", str(result)])])
+        mon_endpoint = endpoint
     children: list[Child] = []
     stop = threading.Event()
 
@@ -173,18 +210,17 @@ def main(argv: list[str] | None = None) -> int:
     tty = sys.stderr.isatty()
     t_start = time.monotonic()
     try:
-        router = Child("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid], logdir)
-        children.append(router)
-        line = router.proc.stdout.readline().decode(errors="replace")
-        if "router listening" not in line:
-            print(f"fleet run: the router did not start:\n{router.tail()}", file=sys.stderr)
-            return 1
-        mon = Monitor(endpoint, rid)
-        children.append(Child("netem", py + ["netem"] + common, logdir))
-        for i in range(run.n):
-            children.append(Child(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common, logdir))
-        plant = Child("plant", py + ["plant"] + common + ["--result", str(result)], logdir)
-        children.append(plant)
+        for name, argv in routers:
+            router = Child(name, argv, logdir)
+            children.append(router)
+            line = router.proc.stdout.readline().decode(errors="replace")
+            if "router listening" not in line:
+                print(f"fleet run: the {name} did not start:\n{router.tail()}", file=sys.stderr)
+                return 1
+        mon = Monitor(mon_endpoint, rid)
+        for name, argv in nodes:
+            children.append(Child(name, argv, logdir))
+        plant = children[-1]
         need = {("agent", str(i + 1)) for i in range(run.n)} | {("netem", "0"), ("plant", "0")}
         deadline = time.monotonic() + args.start_timeout
         ready = False
@@ -284,6 +320,7 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
                            "mean_delay_ms": s.delay_mean_ms}
     m["links"] = links
     m["dead_agents"] = dead
+    m["link_delays_ms"], m["state_delays_ms"] = _delays(mon)
     netem_dropped = mon.last_stats.dropped_messages if mon.last_stats is not None else 0
     m["dropped_messages"] = int(sum(getattr(tm, "dropped", 0) for tm in mon.telemetry.values())) + plant_dropped + netem_dropped
     if mode == "realtime":
@@ -298,6 +335,21 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         m["late_taus"] = late_taus
         m["missed_ratio"] = float(missed / (samples + missed)) if samples + missed else None
     return m
+
+
+def _delays(mon: Monitor) -> tuple[dict, dict]:
+    """Measured wall one-way delays from the agents' newest telemetry: per link "j->i" (agent j's
+    publication to agent i's receipt, through the netem node) and per "plant->i" (state publication
+    to receipt): {"p50": ms, "p99": ms, "n": samples} (the newest 2000 samples of each)."""
+    links: dict[str, dict] = {}
+    states: dict[str, dict] = {}
+    for i, tm in sorted(mon.telemetry.items()):
+        for j, (p50, p99, cnt) in sorted(getattr(tm, "link_delays", {}).items()):
+            links[f"{j}->{i}"] = {"p50": p50, "p99": p99, "n": cnt}
+        sd = getattr(tm, "state_delay", None)
+        if sd is not None:
+            states[f"plant->{i}"] = {"p50": sd[0], "p99": sd[1], "n": sd[2]}
+    return dict(sorted(links.items())), states
 
 
 if __name__ == "__main__":

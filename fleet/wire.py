@@ -127,6 +127,12 @@ class Pose(Msg, frozen=True, kw_only=True):
     seq: NonNegInt
     eta: Vec6
     nu: Vec6
+    wall: NonNegFinite = 0.0
+    """the sender's wall clock (time.time(), s) at publication, 0 = unknown: the receiver's one-way
+    delay of link src->dst is its own clock minus this (hosts must share a clock: one machine, or
+    NTP/PTP-synchronised machines)"""
+    plant_wall: NonNegFinite = 0.0
+    """the plant's wall stamp (VesselState.wall) of the state this pose was measured from"""
 
 
 class PoseBundle(Msg, frozen=True, kw_only=True):
@@ -176,6 +182,11 @@ class Telemetry(Msg, frozen=True, kw_only=True):
     """control samples computed so far (realtime)"""
     missed: NonNegInt = 0
     """control periods without a new sample (realtime deadline misses)"""
+    link_delays: dict[VesselId, tuple[NonNegFinite, NonNegFinite, NonNegInt]] = {}
+    """per neighbour j: (p50 ms, p99 ms, samples) of the wall one-way delay of link j->vessel
+    (Pose.wall to receipt; recent window)"""
+    state_delay: tuple[NonNegFinite, NonNegFinite, NonNegInt] | None = None
+    """(p50 ms, p99 ms, samples) of the wall delay plant -> this agent (VesselState.wall to receipt)"""
 
 
 class Formation(Msg, frozen=True, kw_only=True):
