@@ -3,7 +3,7 @@
 numba's `cache=True` invalidates a function's cache only when ITS file changes; a compiled caller in
 another file (the engine's loop inlines controller_step) keeps stale machine code after the callee
 changes. Keying the whole cache directory by the content of every module with compiled code avoids
-that. Imported first by every package that compiles code (fleet, agents, plant).
+that. Imported first by every package that compiles code (fleet, agents, plant, netem.acoustic).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parents[1]
-_PACKAGES = ("agents", "plant", "fleet")
+_PACKAGES = ("agents", "plant", "fleet", "netem")
 
 
 def _configure() -> None:

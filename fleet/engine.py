@@ -216,6 +216,9 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
                 for j in nbrs[i]:
                     tables[i].update(src=int(j), t_sent=t, eta=meas[j, :6], nu=meas[j, 6:])
         else:
+            set_positions = getattr(links, "set_positions", None)
+            if set_positions is not None:  # acoustic links: the channel follows the TRUE positions
+                set_positions(positions=x[:, :3])
             for j in range(n):
                 links.publish(src=j, t=t, step=k, eta=meas[j, :6], nu=meas[j, 6:])
             for i in range(n):

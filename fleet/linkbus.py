@@ -7,10 +7,18 @@ realtime), so both carry poses through the same link model. Vessel indices are 0
 Live updates (`apply_update`): a text of tc-netem clauses; a clause `i->j: words` replaces that link's
 spec, a clause `*: words` (or words with no selector) sets the default for every link AND clears the
 per-link overrides (so "all links" means all of them). Messages already in flight keep their schedule.
+
+Acoustic links (`acoustic ...` in a spec) need the TRUE positions of the vessels: the owner calls
+`set_positions` with every vessel's true (x, y, z) (m) of the current sample before publishing
+(the engine with its true state, the netem node with the plant's VesselState.eta of the same step),
+and each acoustic link gets the sender-receiver distance at the send time. Until the first call
+the positions are the ones given to the constructor (the scenario's eta0), or none: publishing on an
+acoustic link without positions raises ValueError.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -56,8 +64,13 @@ def merge_update(base: NetemSpec, text: str) -> NetemSpec:
 class LinkBus:
     """Directed links j -> i for every graph edge (a_ij > 0), each seeded from (seed, j, i)."""
 
-    def __init__(self, *, spec: NetemSpec | None, n: int, adjacency: np.ndarray, seed: int) -> None:
+    def __init__(self, *, spec: NetemSpec | None, n: int, adjacency: np.ndarray, seed: int,
+                 positions: np.ndarray | None = None) -> None:
         self.n = n
+        #: every vessel's true (x, y, z) (m) as tuples of floats, for acoustic links; None until known
+        self.positions: list[tuple[float, float, float]] | None = None
+        if positions is not None:
+            self.set_positions(positions=positions)
         self.spec = spec if spec is not None else NetemSpec()
         self.spec.check_vessels(n_vessels=n)
         self.seed = int(seed)
@@ -73,13 +86,35 @@ class LinkBus:
                     self.spec.for_link(src=j + 1, dst=i + 1), seed=link_seed(run_seed=self.seed, src=j + 1, dst=i + 1)
                 )
 
+    def set_positions(self, *, positions) -> None:
+        """Every vessel's TRUE position (N x >= 3, m; only x, y, z are used) for the acoustic links."""
+        pos = [(float(p[0]), float(p[1]), float(p[2])) for p in positions]
+        if len(pos) != self.n:
+            raise ValueError(f"positions: expected {self.n} vessels, got {len(pos)}")
+        self.positions = pos
+
+    def distance(self, *, src: int, dst: int) -> float:
+        """True distance (m) between vessels src and dst (0-based) at the last `set_positions`."""
+        if self.positions is None:
+            raise ValueError("acoustic links need the vessels' true positions: call set_positions first")
+        return math.dist(self.positions[src], self.positions[dst])
+
+    @property
+    def acoustic(self) -> bool:
+        """True when some link is acoustic now."""
+        return any(lk.is_acoustic for lk in self.links.values())
+
     def publish(self, *, src: int, t: float, payload: Any = None, eta=None, nu=None, step: int = 0,
                 size_bytes: int = 128) -> None:
         """Vessel `src` sends one pose at time t (s) to every neighbour (payload, or (eta, nu) copies)."""
         if payload is None:
             payload = (np.array(eta, dtype=float), np.array(nu, dtype=float))
         for i in self.targets[src]:
-            self.links[(src, i)].send(t=t, payload=payload, size_bytes=size_bytes)
+            lk = self.links[(src, i)]
+            if lk.is_acoustic:
+                lk.send(t=t, payload=payload, size_bytes=size_bytes, distance_m=self.distance(src=src, dst=i))
+            else:
+                lk.send(t=t, payload=payload, size_bytes=size_bytes)
 
     def deliver(self, *, dst: int, t: float) -> list[Delivered]:
         """Everything that reached `dst` by time t (s), by sender index then arrival order."""

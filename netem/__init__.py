@@ -2,6 +2,7 @@
 
 * :mod:`netem.spec`: tc-netem words <-> :class:`LinkSpec`; fleet-level :class:`NetemSpec`.
 * :mod:`netem.models`: the random pieces (correlation, delay distributions, loss models, reorder, rate).
+* :mod:`netem.acoustic`: the underwater acoustic channel's physics (Thorp, TL, SNR, BER, PER), compiled.
 * :mod:`netem.link`: :class:`Link`, one directed link: ``send``/``deliver`` with time in seconds.
 
 Nothing in these modules does I/O, imports zenoh or reads the wall clock.
@@ -10,6 +11,7 @@ Nothing in these modules does I/O, imports zenoh or reads the wall clock.
 from .link import STATS_WINDOW, Delivery, Link, LinkStats, link_seed
 from .spec import (
     DISTRIBUTIONS,
+    AcousticSpec,
     GilbertElliottLoss,
     LinkSpec,
     LossSpec,
@@ -24,6 +26,7 @@ from .spec import (
 )
 
 __all__ = [
+    "AcousticSpec",
     "DISTRIBUTIONS",
     "Delivery",
     "GilbertElliottLoss",

@@ -38,6 +38,17 @@ delay); the originals' loss pattern does not depend on the delay, duplicate or r
 the duplicate decisions depend on nothing else. The reorder decisions do depend on the loss and
 duplicate settings, because tc's gap counts the messages that were not lost.
 
+Acoustic links (``acoustic ...``, physics in ``netem.acoustic``): ``send`` takes the TRUE
+sender-receiver distance d at the send time (the motion of the vessels during propagation is
+neglected: at 2 m/s against c = 1500 m/s the distance changes by < 0.14 % of itself before
+arrival). Per copy (original, then a duplicate): the tc delay draw and the tc loss draw as above,
+then one uniform u from the link's own "acoustic" stream, always. The modem's transmitter holds one
+packet in transmission and ``queue`` waiting (a copy finding it full is dropped); a copy starts when
+the transmitter is free, occupies it ``bits / bitrate`` seconds (lost or not: the modem transmits
+anyway), is lost if ``u < PER(d)`` (PER = 1 beyond ``range``) or if the tc loss says so, and
+arrives at ``end of transmission + d / c + tc delay`` (``fifo`` keeps order as above). So in
+lockstep with no tc delay the delay is exactly ``queueing + bits / bitrate + d / c``.
+
 ``deliver(t)`` pops every message with arrival time ``<= t`` in arrival order, ties broken by send
 order (and the original before its duplicate).
 
@@ -80,6 +91,7 @@ from .models import (
     RateLimiter,
     Reorderer,
 )
+from .acoustic import MODULATION_CODE, packet_error_rate, thorp_db_per_km
 from .spec import GilbertElliottLoss, LinkSpec, RandomLoss, StateLoss
 
 __all__ = ["Delivery", "LinkStats", "Link", "link_seed", "STATS_WINDOW"]
@@ -161,7 +173,8 @@ def link_seed(*, run_seed: int, src: int, dst: int) -> int:
     return int.from_bytes(ss.generate_state(4, np.uint32).tobytes(), "little")
 
 
-_STREAMS = ("delay", "loss", "duplicate", "reorder", "copy")
+_STREAMS = ("delay", "loss", "duplicate", "reorder", "copy", "acoustic")
+# (appending a stream leaves the others' sequences unchanged: SeedSequence child i depends only on i)
 
 
 class Link:
@@ -200,6 +213,10 @@ class Link:
         "_cut",
         "_ideal",
         "_changed_at",
+        "_acoustic",
+        "_ac_args",
+        "_tx",
+        "_last_per",
     )
 
     def __init__(self, spec: LinkSpec, *, seed: int, stats_window: int = STATS_WINDOW) -> None:
@@ -221,6 +238,8 @@ class Link:
         self._dup = CorrelatedBernoulli(probability=0.0, rng=self._rand["duplicate"])
         self._reorder = Reorderer(probability=0.0, rng=self._rand["reorder"])
         self._changed_at: float | None = None
+        self._tx: deque[float] = deque()
+        self._last_per: float | None = None
         self._apply(spec)
 
     # ---------------------------------------------------------------- configuration
@@ -279,6 +298,13 @@ class Link:
         self._fifo = spec.fifo
         self._cut = spec.cut
         self._ideal = spec.is_ideal
+        ac = spec.acoustic
+        self._acoustic = ac
+        if ac is not None:
+            self._ac_args = (
+                ac.spread, thorp_db_per_km(ac.freq_hz * 1e-3), ac.source_level_db, ac.noise_level_db, ac.bits,
+                MODULATION_CODE[ac.modulation], ac.range_m,
+            )
 
     @property
     def spec(self) -> LinkSpec:
@@ -304,16 +330,31 @@ class Link:
 
     # ---------------------------------------------------------------- traffic
 
-    def send(self, *, t: float, payload: object, size_bytes: int = 128) -> None:
+    @property
+    def is_acoustic(self) -> bool:
+        """True when the current spec has an ``acoustic`` channel (``send`` then needs ``distance_m``)."""
+        return self._acoustic is not None
+
+    @property
+    def last_packet_error(self) -> float | None:
+        """The acoustic packet error probability of the last message sent (None: none sent, or not acoustic)."""
+        return self._last_per
+
+    def send(self, *, t: float, payload: object, size_bytes: int = 128, distance_m: float | None = None) -> None:
         """A message enters the link at time ``t``; all its random draws are made now.
 
         Args:
             t: send time (s), finite.
             payload: any object; delivered as is (not copied).
             size_bytes: message size (bytes) for the rate limit, >= 0.
+            distance_m: the TRUE sender-receiver distance (m) at ``t``; required (finite, >= 0)
+                on an acoustic link, ignored otherwise.
         """
         if not math.isfinite(t):
             raise ValueError(f"t: expected a finite time (s), got {t!r}")
+        if self._acoustic is not None:
+            self._send_acoustic(t, payload, distance_m)
+            return
         self._sent += 1
         seq = self._sent
         if self._ideal:
@@ -345,6 +386,60 @@ class Link:
                 self._dropped += 1
             else:
                 self._schedule(t, d, size_bytes, seq, payload, True)
+
+    def _send_acoustic(self, t: float, payload: object, distance_m: float | None) -> None:
+        """``send`` on an acoustic link (see the module docstring, "Acoustic links")."""
+        if distance_m is None or not (math.isfinite(distance_m) and distance_m >= 0.0):
+            raise ValueError(f"distance_m: an acoustic link needs the finite sender-receiver distance (m), got {distance_m!r}")
+        self._sent += 1
+        seq = self._sent
+        if self._cut:
+            self._dropped += 1
+            return
+        dup = self._dup_on and self._dup.draw()
+        d = self._const_delay
+        if d is None:
+            d = self._delay.draw()
+        lost = self._loss_fn
+        tc_lost = lost is not None and lost()
+        per = packet_error_rate(distance_m, *self._ac_args)
+        self._last_per = per
+        self._acoustic_copy(t, d, per, distance_m, tc_lost, seq, payload, False)
+        if dup:
+            self._duplicated += 1
+            d = self._const_delay
+            if d is None:
+                d = self._copy_delay.draw()
+            loss = self._loss
+            q = 0.0 if loss is None else loss.next_probability()
+            tc_lost = q > 0.0 and (q >= 1.0 or self._rand["copy"].uniform() < q)
+            self._acoustic_copy(t, d, per, distance_m, tc_lost, seq, payload, True)
+
+    def _acoustic_copy(self, t: float, d: float, per: float, distance_m: float, tc_lost: bool, seq: int,
+                       payload: object, dup: bool) -> None:
+        """One transmission: the transmitter queue, the channel's loss, then arrival (one acoustic draw, always)."""
+        ac = self._acoustic
+        assert ac is not None
+        u = self._rand["acoustic"].uniform()
+        tx = self._tx
+        while tx and tx[0] <= t:
+            tx.popleft()
+        if len(tx) > ac.queue:  # one in transmission + `queue` waiting: full
+            self._dropped += 1
+            return
+        start = tx[-1] if tx else t
+        end = start + ac.serialization_s
+        tx.append(end)  # the modem transmits whether or not the receiver will decode it
+        if u < per or tc_lost:
+            self._dropped += 1
+            return
+        arrival = end + distance_m / ac.sound_speed_m_s + d
+        if self._fifo and arrival < self._tail:
+            arrival = self._tail
+        if arrival > self._tail:
+            self._tail = arrival
+        self._counter += 1
+        heapq.heappush(self._heap, (arrival, self._counter, seq, t, payload, dup))
 
     def _schedule(self, t: float, d: float, size_bytes: int, seq: int, payload: object, dup: bool) -> None:
         if self._reorder_on and self._reorder.immediate():

@@ -5,6 +5,11 @@ delivers to each live agent one PoseBundle of what has arrived by t_k (possibly 
 A NetemConfig takes effect at its apply_at_step (or the next step it processes) and is acknowledged
 with the step it applied at. realtime: poses enter the links at wall time and are forwarded as soon
 as they arrive; a config applies at once. Per-link statistics are published ~5 times a second.
+
+Acoustic links follow the vessels' TRUE positions, which the node takes from the plant's VesselState
+(``eta``, not the agents' possibly noisy poses): in lockstep it also waits for the states of step k of
+every live agent, so the links see exactly the positions the single-process engine uses for step k;
+in realtime it uses the newest state of each vessel.
 """
 
 from __future__ import annotations
@@ -37,12 +42,18 @@ class NetemNode:
         self.s, self.run, self.args, self.stop = session, run, args, stop
         self.rid, self.mode = args.run, args.time_mode
         self.n = run.n
-        self.bus = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
+        self.bus = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed,
+                           positions=run.scenario.eta0[:, :3])
+        self.positions = [tuple(float(v) for v in p[:3]) for p in run.scenario.eta0]
+        self.state_in = wire.FifoInbox()
+        self.state_dec = wire.Decoder(wire.VesselState)
+        self.states: dict[int, dict[int, tuple[float, float, float]]] = {}
         self.tx_in = wire.FifoInbox()
         self.cfg_in = wire.FifoInbox()
         self.tx_dec = wire.Decoder(wire.Pose)
         self.cfg_dec = wire.Decoder(wire.NetemConfig)
         session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="tx"), self.tx_in)
+        session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="state"), self.state_in)
         session.declare_subscriber(keys.netem_config(run=self.rid), self.cfg_in)
         self.live = LiveSet(session, run=self.rid)
         self.rx_pubs = [declare_lockstep_publisher(session, keys.pose_rx(run=self.rid, vessel=i + 1)) for i in range(self.n)]
@@ -71,6 +82,28 @@ class NetemNode:
             self.ack_pub.put(wire.encode(ack))
         self.pending_cfg = keep
 
+    def _drain_states(self, *, lockstep: bool) -> None:
+        """True positions from the plant's states: by step (lockstep) or the newest (realtime)."""
+        for _, payload in self.state_in.drain():
+            st = self.state_dec.decode(payload)
+            if st is None or not 1 <= st.vessel <= self.n:
+                continue
+            pos = (st.eta[0], st.eta[1], st.eta[2])
+            if lockstep:
+                if st.step >= self.k:
+                    self.states.setdefault(st.step, {})[st.vessel - 1] = pos
+            else:
+                self.positions[st.vessel - 1] = pos
+
+    def _positions_of_step(self, k: int) -> None:
+        """Lockstep: set the links' positions to the states of step k (older ones where none came)."""
+        got = self.states.pop(k, {})
+        for i, pos in got.items():
+            self.positions[i] = pos
+        for old in [s for s in self.states if s < k]:
+            del self.states[old]
+        self.bus.set_positions(positions=self.positions)
+
     def _stats(self, *, force: bool = False) -> None:
         now = time.monotonic()
         if not force and now - self.last_stats < STATS_PERIOD_S:
@@ -79,7 +112,7 @@ class NetemNode:
         links = {name: wire.LinkStat(**st) for name, st in self.bus.stats().items()}
         self.stats_pub.put(wire.encode(wire.LinkStatsMsg(
             step=self.k, t=max(0.0, self.t), links=links, spec=spec_text(self.bus.spec),
-            dropped_messages=self.tx_dec.dropped + self.cfg_dec.dropped)))
+            dropped_messages=self.tx_dec.dropped + self.cfg_dec.dropped + self.state_dec.dropped)))
 
     def start(self) -> bool:
         ok = wait_matching(self.rx_pubs, timeout=self.args.start_timeout, stop=self.stop)
@@ -100,13 +133,19 @@ class NetemNode:
                 p = self.tx_dec.decode(payload)
                 if p is not None and 1 <= p.src <= self.n and p.step >= self.k:
                     held.setdefault(p.step, {})[p.src - 1] = p
+            self._drain_states(lockstep=True)
             while not self.stop:
                 live = {a - 1 for a in self.live.agents()}
                 got = held.get(self.k, {})
                 if not live or not live <= set(got):
                     break
+                if not live <= set(self.states.get(self.k, {})):
+                    self._drain_states(lockstep=True)  # the plant published them before the agents answered
+                    if not live <= set(self.states.get(self.k, {})):
+                        break
                 t = self.k * h
                 self.t = t
+                self._positions_of_step(self.k)
                 self._configs(step=self.k, t=t)
                 for src in sorted(got):
                     p = got[src]
@@ -131,6 +170,8 @@ class NetemNode:
             items = ([item] if item is not None else []) + self.tx_in.drain()
             now = time.monotonic() - t0
             self.t = now
+            self._drain_states(lockstep=False)
+            self.bus.set_positions(positions=self.positions)
             for _, payload in items:
                 p = self.tx_dec.decode(payload)
                 if p is not None and 1 <= p.src <= self.n:

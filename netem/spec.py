@@ -14,6 +14,10 @@ A *link spec* describes the impairment of one directed link ``i->j`` in the word
     fifo        (project extension: jitter never reorders, see ``netem.link``)
     cut         (project extension: the link drops everything until the word is removed)
     clear       (alone, or the empty text: an ideal link)
+    acoustic [c SPEED] [freq FREQ] [sl DB] [nl DB] [spread K] [bitrate RATE] [bits N] [range DIST]
+             [modulation {bpsk | fsk}] [queue N]
+                (project extension: the underwater acoustic channel, see ``netem.acoustic``;
+                 composes with delay, distribution, loss, duplicate, fifo, cut; not with rate, reorder)
 
 Units and spellings (choices of this project, deliberately stricter than tc):
 
@@ -33,6 +37,14 @@ Units and spellings (choices of this project, deliberately stricter than tc):
   twice. Accepted although tc refuses it: ``distribution`` without a jitter (it then has no effect).
 * tc words this model does not implement (``limit``, ``corrupt``, ``ecn``, ``slot``, ``seed``)
   are refused with a message saying so.
+
+Acoustic sub-words (each optional, in any order, right after ``acoustic``; defaults in brackets):
+``c`` sound speed, unit ``m/s`` [1500m/s]; ``freq`` carrier, ``Hz``/``kHz`` [25kHz]; ``sl`` source
+level, ``dB`` re 1 uPa at 1 m [170dB]; ``nl`` noise level in the band, ``dB`` re 1 uPa [50dB];
+``spread`` spreading exponent, a bare number in [0, 4] [1.5]; ``bitrate`` the modem's rate, a tc
+rate [9600bit]; ``bits`` the acoustic packet's length, an integer >= 1 [256]; ``range`` beyond which
+nothing arrives, ``m``/``km`` [2km]; ``modulation`` ``bpsk`` or ``fsk`` [bpsk]; ``queue`` messages
+that may wait behind the one being transmitted, an integer >= 0 [1] (more are dropped).
 
 Internally every quantity is in SI units and probabilities are fractions: times in seconds,
 rates in bit/s, percentages as probabilities in [0, 1].
@@ -77,6 +89,7 @@ __all__ = [
     "StateLoss",
     "GilbertElliottLoss",
     "LossSpec",
+    "AcousticSpec",
     "LinkSpec",
     "NetemSpec",
     "parse_link_spec",
@@ -299,6 +312,65 @@ LossSpec = Union[RandomLoss, StateLoss, GilbertElliottLoss]
 
 
 @dataclass(frozen=True, kw_only=True)
+class AcousticSpec:
+    """``acoustic ...``: the underwater acoustic channel of a link (physics in ``netem.acoustic``).
+
+    A message's fate follows the TRUE distance d between sender and receiver at its send time:
+    lost beyond ``range_m`` or with the packet error rate of the SNR at d; else it arrives
+    ``queueing + bits / bitrate + d / c`` after it was sent (plus any tc ``delay``).
+    """
+
+    sound_speed_m_s: float = 1500.0
+    """Speed of sound c (m/s), > 0 (``c 1500m/s``)."""
+    freq_hz: float = 25e3
+    """Carrier frequency (Hz), > 0, for Thorp's absorption (``freq 25kHz``)."""
+    source_level_db: float = 170.0
+    """Source level SL (dB re 1 uPa at 1 m) (``sl 170dB``)."""
+    noise_level_db: float = 50.0
+    """Noise level NL in the receiver's band (dB re 1 uPa) (``nl 50dB``)."""
+    spread: float = 1.5
+    """Spreading exponent k in [0, 4]: TL = k 10 log10(d) + alpha d (``spread 1.5``)."""
+    bitrate_bit_s: float = 9600.0
+    """The modem's bit rate (bit/s), > 0: serialisation takes bits / bitrate (``bitrate 9600bit``)."""
+    bits: int = 256
+    """Length of the acoustic packet (bits), >= 1, for the packet error and the serialisation (``bits 256``)."""
+    range_m: float = 2000.0
+    """Nothing arrives beyond this distance (m), > 0 (``range 2km``)."""
+    modulation: str = "bpsk"
+    """``bpsk`` (coherent) or ``fsk`` (non-coherent binary FSK) (``modulation bpsk``)."""
+    queue: int = 1
+    """Messages that may wait behind the one in transmission, >= 0; a message finding the queue full
+    is dropped (``queue 1``)."""
+
+    def __post_init__(self) -> None:
+        for name, lo, strict in (("sound_speed_m_s", 0.0, True), ("freq_hz", 0.0, True), ("bitrate_bit_s", 0.0, True),
+                                 ("range_m", 0.0, True), ("source_level_db", None, False),
+                                 ("noise_level_db", None, False), ("spread", 0.0, False)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise SpecError(f"acoustic {name}: expected a finite number, got {v!r}")
+            if lo is not None and (v <= lo if strict else v < lo):
+                raise SpecError(f"acoustic {name}: expected a number {'>' if strict else '>='} {lo:g}, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.spread > 4.0:
+            raise SpecError(f"acoustic spread: expected a spreading exponent in [0, 4], got {self.spread!r}")
+        for name, lo in (("bits", 1), ("queue", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise SpecError(f"acoustic {name}: expected an integer >= {lo}, got {v!r}")
+        if self.modulation not in _MODULATIONS:
+            raise SpecError(f"acoustic modulation: expected one of {', '.join(_MODULATIONS)}, got {self.modulation!r}")
+
+    @property
+    def serialization_s(self) -> float:
+        """Time (s) one packet occupies the transmitter: bits / bitrate."""
+        return self.bits / self.bitrate_bit_s
+
+
+_MODULATIONS = ("bpsk", "fsk")
+
+
+@dataclass(frozen=True, kw_only=True)
 class LinkSpec:
     """The impairment of one directed link (tc-netem semantics; see ``netem.models``/``netem.link``).
 
@@ -337,6 +409,8 @@ class LinkSpec:
     """Keep FIFO order on this link: a message never overtakes an earlier one because of jitter."""
     cut: bool = False
     """The link is cut: every message sent while this is true is lost."""
+    acoustic: AcousticSpec | None = None
+    """The underwater acoustic channel (``acoustic ...``), or ``None`` for none."""
 
     def __post_init__(self) -> None:
         for name in ("delay_s", "jitter_s"):
@@ -370,6 +444,13 @@ class LinkSpec:
         for name in ("fifo", "cut"):
             if not isinstance(getattr(self, name), bool):
                 raise SpecError(f"{name}: expected a bool, got {getattr(self, name)!r}")
+        if self.acoustic is not None:
+            if not isinstance(self.acoustic, AcousticSpec):
+                raise SpecError(f"acoustic: expected an AcousticSpec or None, got {self.acoustic!r}")
+            if self.rate_bit_s is not None:
+                raise SpecError("rate: an acoustic link's rate is its modem's (acoustic ... bitrate RATE), not tc's rate")
+            if self.reorder_prob > 0.0:
+                raise SpecError("reorder: an acoustic link's arrival order is set by its physics, not by tc's reorder")
 
     def __str__(self) -> str:
         return format_link_spec(self) or "clear"
@@ -385,13 +466,18 @@ class LinkSpec:
 
 
 _IDEAL = LinkSpec()
+_DEFAULT_ACOUSTIC = AcousticSpec()
 
 
 # --------------------------------------------------------------------------------------------
 # parsing one link
 
 
-_KEYWORDS = ("delay", "latency", "distribution", "loss", "drop", "duplicate", "reorder", "gap", "rate", "fifo", "cut", "clear")
+_KEYWORDS = (
+    "delay", "latency", "distribution", "loss", "drop", "duplicate", "reorder", "gap", "rate", "fifo", "cut", "clear",
+    "acoustic",
+)
+_ACOUSTIC_WORDS = ("c", "freq", "sl", "nl", "spread", "bitrate", "bits", "range", "modulation", "queue")
 _UNSUPPORTED = {
     "limit": "a queue limit is not modelled (queues are unbounded)",
     "corrupt": "corruption is not modelled (messages are delivered or lost)",
@@ -510,7 +596,7 @@ def parse_link_spec(text: str) -> LinkSpec:
         if key not in _KEYWORDS:
             raise SpecError(
                 f"unknown word '{word}' at word {pos} (expected one of: delay, distribution, loss, duplicate, "
-                "reorder, gap, rate, fifo, cut, clear)",
+                "reorder, gap, rate, fifo, cut, clear, acoustic)",
                 word=word,
                 position=pos,
             )
@@ -523,6 +609,8 @@ def parse_link_spec(text: str) -> LinkSpec:
             return LinkSpec()
         if key == "cut":
             kw["cut"] = True
+        elif key == "acoustic":
+            kw["acoustic"] = _parse_acoustic(w, word, pos)
         elif key == "fifo":
             kw["fifo"] = True
         elif key == "delay":
@@ -564,6 +652,13 @@ def parse_link_spec(text: str) -> LinkSpec:
             word="reorder",
             position=reorder_pos,
         )
+    if "acoustic" in seen:
+        for other in ("rate", "reorder"):
+            if other in seen:
+                what = ("an acoustic link's rate is its modem's: use 'acoustic ... bitrate RATE'" if other == "rate"
+                        else "an acoustic link's arrival order is set by its physics")
+                raise SpecError(f"'{other}' at word {seen[other]} cannot be combined with 'acoustic' (word "
+                                f"{seen['acoustic']}): {what}", word=other, position=seen[other])
     if "gap" in seen and "reorder" not in seen:
         raise SpecError(f"'gap' at word {gap_pos} given without 'reorder' (as in tc)", word="gap", position=gap_pos)
     try:
@@ -602,6 +697,111 @@ def _parse_loss(w: _Words, word: str, pos: int) -> LossSpec:
     raise _bad("loss model", model, mpos, "expected a percentage, 'random', 'state' or 'gemodel'")
 
 
+_SPEED_RE = re.compile(rf"^({_NUMBER})(m/s)$", re.IGNORECASE)
+_SIGNED_NUMBER_UNIT_RE = re.compile(rf"^(-?{_NUMBER})([A-Za-z]+)$")
+_FREQ_UNITS = {"hz": Fraction(1), "khz": Fraction(1000)}
+_DIST_UNITS = {"m": Fraction(1), "km": Fraction(1000)}
+
+
+def _unit_number(word: str, pos: int, kind: str, units: dict[str, Fraction], example: str, *, signed: bool = False) -> float:
+    m = (_SIGNED_NUMBER_UNIT_RE if signed else _NUMBER_UNIT_RE).match(word)
+    if m is None or m.group(2).lower() not in units:
+        names = ", ".join(units)
+        hint = f"needs a unit ({names}), e.g. '{example}'" if _NUMBER_RE.match(word.lstrip("-")) else f"expected e.g. '{example}' ({names})"
+        raise _bad(kind, word, pos, hint)
+    v = _exact(m.group(1), units[m.group(2).lower()])
+    if not math.isfinite(v):
+        raise _bad(kind, word, pos, "too large")
+    return v
+
+
+def _parse_acoustic(w: _Words, word: str, pos: int) -> AcousticSpec:
+    """The sub-words after ``acoustic`` (each optional, once)."""
+    kw: dict[str, object] = {}
+    seen: dict[str, int] = {}
+    while (nxt := w.peek()) is not None and nxt.lower() in _ACOUSTIC_WORDS:
+        sub, spos = w.take()
+        key = sub.lower()
+        if key in seen:
+            raise SpecError(f"'{sub}' at word {spos} given twice in 'acoustic' (first at word {seen[key]})", word=sub, position=spos)
+        seen[key] = spos
+        arg, apos = w.need({"c": "speed", "freq": "frequency", "sl": "level", "nl": "level", "spread": "exponent",
+                            "bitrate": "rate", "bits": "bit count", "range": "distance", "modulation": "modulation",
+                            "queue": "queue length"}[key], sub, spos)
+        if key == "c":
+            m = _SPEED_RE.match(arg)
+            if m is None:
+                raise _bad("sound speed", arg, apos, "expected e.g. '1500m/s'")
+            v = _exact(m.group(1), Fraction(1))
+            if not (math.isfinite(v) and v > 0.0):
+                raise _bad("sound speed", arg, apos, "must be > 0 and finite")
+            kw["sound_speed_m_s"] = v
+        elif key == "freq":
+            v = _unit_number(arg, apos, "frequency", _FREQ_UNITS, "25kHz")
+            if v <= 0.0:
+                raise _bad("frequency", arg, apos, "must be > 0")
+            kw["freq_hz"] = v
+        elif key in ("sl", "nl"):
+            kw["source_level_db" if key == "sl" else "noise_level_db"] = _unit_number(
+                arg, apos, "source level" if key == "sl" else "noise level", {"db": Fraction(1)}, "170dB", signed=True)
+        elif key == "spread":
+            if not _NUMBER_RE.match(arg):
+                raise _bad("spreading exponent", arg, apos, "expected a number in [0, 4], e.g. '1.5'")
+            v = _exact(arg, Fraction(1))
+            if v > 4.0:
+                raise _bad("spreading exponent", arg, apos, "must be in [0, 4] (1 cylindrical, 2 spherical)")
+            kw["spread"] = v
+        elif key == "bitrate":
+            kw["bitrate_bit_s"] = _rate(arg, apos)
+        elif key == "bits":
+            kw["bits"] = _int(arg, apos, "packet length (bits)", minimum=1)
+        elif key == "range":
+            v = _unit_number(arg, apos, "range", _DIST_UNITS, "2km")
+            if v <= 0.0:
+                raise _bad("range", arg, apos, "must be > 0")
+            kw["range_m"] = v
+        elif key == "modulation":
+            if arg.lower() not in _MODULATIONS:
+                raise _bad("modulation", arg, apos, f"expected one of {', '.join(_MODULATIONS)}")
+            kw["modulation"] = arg.lower()
+        else:  # queue
+            kw["queue"] = _int(arg, apos, "queue length", minimum=0)
+    try:
+        return AcousticSpec(**kw)  # type: ignore[arg-type]
+    except SpecError as e:  # pragma: no cover - every sub-word is checked above
+        raise SpecError(f"{e} (acoustic at word {pos})", word=word, position=pos) from None
+
+
+def _format_acoustic(a: AcousticSpec) -> list[str]:
+    d = _DEFAULT_ACOUSTIC
+    out = ["acoustic"]
+    if a.sound_speed_m_s != d.sound_speed_m_s:
+        out += ["c", _shortest(a.sound_speed_m_s, exponent=0, factor=Fraction(1)) + "m/s"]
+    if a.freq_hz != d.freq_hz:
+        f = a.freq_hz
+        out += ["freq", _shortest(f, exponent=-3, factor=Fraction(1000)) + "kHz" if f >= 1000.0
+                else _shortest(f, exponent=0, factor=Fraction(1)) + "Hz"]
+    if a.source_level_db != d.source_level_db:
+        out += ["sl", _shortest(a.source_level_db, exponent=0, factor=Fraction(1)) + "dB"]
+    if a.noise_level_db != d.noise_level_db:
+        out += ["nl", _shortest(a.noise_level_db, exponent=0, factor=Fraction(1)) + "dB"]
+    if a.spread != d.spread:
+        out += ["spread", _shortest(a.spread, exponent=0, factor=Fraction(1))]
+    if a.bitrate_bit_s != d.bitrate_bit_s:
+        out += ["bitrate", _format_rate(a.bitrate_bit_s)]
+    if a.bits != d.bits:
+        out += ["bits", str(a.bits)]
+    if a.range_m != d.range_m:
+        r = a.range_m
+        out += ["range", _shortest(r, exponent=-3, factor=Fraction(1000)) + "km" if r >= 1000.0
+                else _shortest(r, exponent=0, factor=Fraction(1)) + "m"]
+    if a.modulation != d.modulation:
+        out += ["modulation", a.modulation]
+    if a.queue != d.queue:
+        out += ["queue", str(a.queue)]
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # formatting one link
 
@@ -615,7 +815,7 @@ def format_link_spec(spec: LinkSpec) -> str:
     Returns:
         The words; the empty string for an ideal link.
     """
-    out: list[str] = []
+    out: list[str] = _format_acoustic(spec.acoustic) if spec.acoustic is not None else []
     if spec.delay_s or spec.jitter_s or spec.delay_correlation:
         out += ["delay", _format_time(spec.delay_s)]
         if spec.jitter_s or spec.delay_correlation:

@@ -1,7 +1,8 @@
 """Process-level tests of the lockstep emulator (`fleet run`): real processes, real zenoh on 127.0.0.1.
 
 - lockstep equals the single-process engine (`fleet sim`) to <= 1e-9 over the whole run, for the
-  paper's nominal, disturbance and noise cases and with a seeded netem delay + jitter + loss; one
+  paper's nominal, disturbance and noise cases and with a seeded netem delay + jitter + loss; with
+  an acoustic channel (range-dependent delay and loss from the TRUE positions) under sensor noise; one
   longer nominal case at 1 kHz control;
 - two lockstep runs with one seed are identical;
 - garbage, truncated, NaN-filled and wrong-type payloads on the run's keys are dropped and counted,
@@ -39,11 +40,15 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 TOL = 1e-9
 BASE = ["--t-end", "3", "--control-rate", "100", "--seed", "7"]
 NETEM = "delay 30ms 10ms loss 10%"
+# ~5-15 m apart: SNR 25 -> 10 dB, non-coherent FSK: the loss grows with range; 26.7 ms per packet
+# against 10 ms between poses: the modem's queue fills and drops too; + a tc jitter and loss
+ACOUSTIC = "acoustic sl 88dB nl 60dB modulation fsk delay 2ms 1ms loss 2%"
 CASES = {
     "nominal": ["--case", "nominal"],
     "disturbance": ["--case", "disturbance"],
     "noise": ["--case", "noise"],
     "netem": ["--case", "nominal", "--netem", NETEM],
+    "acoustic": ["--case", "noise", "--netem", ACOUSTIC],
 }
 
 
@@ -81,6 +86,13 @@ def test_lockstep_equals_engine(runs, name):
         st = report["links"]
         assert all(s["dropped"] > 0 for s in st.values()), st  # 10 % of 300 per link
         assert all(25.0 <= s["mean_delay_ms"] <= 35.0 for s in st.values()), st
+    elif name == "acoustic":
+        assert max(diff.values()) == 0.0, diff  # bit for bit: the same true positions at every step
+        st = report["links"]
+        # the transmitter takes one pose in 26.7 ms (+ one waiting): at most ~3 of 8 poses per 80 ms
+        assert all(0 < s["delivered"] < 0.45 * 300 for s in st.values()), st
+        # bits / bitrate (26.7 ms) + queueing + d / c (~3-10 ms) + the tc delay (2 ms +- 1 ms)
+        assert all(28.0 <= s["mean_delay_ms"] <= 60.0 for s in st.values()), st
     else:
         assert all(s["dropped"] == 0 and s["delivered"] == 300 for s in report["links"].values())
 
