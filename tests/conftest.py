@@ -44,3 +44,25 @@ def paper_run(paper_scenario):
         return _RUNS[key]
 
     return get
+
+
+# ---------------------------------------------------------------------- honest skips
+#: FLEET_MAX_SKIPS=N (set by scripts/test): the session fails when more than N tests skipped, so
+#: a machine that silently skips what it cannot run (no chromium, no CPU, no namespaces) cannot
+#: pass for a green run. Every skip reason is printed in the summary (pytest -ra).
+
+
+def pytest_sessionfinish(session, exitstatus):
+    import os
+
+    limit = os.environ.get("FLEET_MAX_SKIPS")
+    if limit is None or exitstatus not in (0,):
+        return
+    tr = session.config.pluginmanager.get_plugin("terminalreporter")
+    skipped = len(tr.stats.get("skipped", [])) if tr is not None else 0
+    if skipped > int(limit):
+        if tr is not None:
+            tr.ensure_newline()
+            tr.write_line(f"FAILED: {skipped} tests skipped, more than FLEET_MAX_SKIPS={limit} "
+                          "(see the skip reasons above)", red=True, bold=True)
+        session.exitstatus = 1

@@ -21,7 +21,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fleetproc as fp  # noqa: E402
 
-from browserutil import CHROMIUM, CHROMIUM_ARGS, ViewerPage, renice_browser  # noqa: E402,F401
+from browserutil import CHROMIUM, CHROMIUM_ARGS, ViewerPage  # noqa: E402,F401
 
 #: where the README's screenshot goes when FLEET_VIEWER_SCREENSHOT=1 (or a path) is set
 DOCS_SHOT = fp.ROOT / "docs" / "img" / "viewer.png"
@@ -35,7 +35,8 @@ def browser():
     exe = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
     with sync_api.sync_playwright() as p:
         b = p.chromium.launch(executable_path=exe, headless=True, args=CHROMIUM_ARGS)
-        renice_browser()  # software WebGL must not starve a realtime fleet
+        # (normal priority: no realtime fleet runs beside the tests' browser; the e2e fleet is a
+        # paced lockstep one, see test_browser_e2e)
         try:
             yield b
         finally:
@@ -46,8 +47,8 @@ def browser():
 def open_page(browser):
     pages: list[ViewerPage] = []
 
-    def _open(url: str) -> ViewerPage:
-        vp = ViewerPage(browser, url)
+    def _open(url: str, viewport: dict | None = None) -> ViewerPage:
+        vp = ViewerPage(browser, url, viewport=viewport)
         pages.append(vp)
         return vp
 
@@ -70,7 +71,7 @@ def fake_setup():
         procs.append(router)
         fake = fp.start_fake_fleet(ep, run)
         procs.append(fake)
-        viewer, url = fp.start_viewer(ep, run, free_tcp_port(), extra=["--reference", "slots"])
+        viewer, url = fp.start_viewer(ep, run, free_tcp_port(), extra=["--reference", "slots", "--rate", "5", "--no-trails"])
         procs.append(viewer)
         yield ep, run, fake, url
     finally:

@@ -2,7 +2,9 @@
 
 Every child is started as a fresh interpreter in its own session (process group); ``stop()``
 sends SIGTERM to the group, waits, then SIGKILLs it: nothing is left behind, also on failure.
-Waits are on conditions with deadlines.
+Waits are on conditions with deadlines. A start deadline only bounds a process that hangs (one that
+exits fails at once), so it is generous: START_S covers imports and a cold numba cache on a machine
+several times slower than a quiet one, with a busy core.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 FAKE_FLEET = Path(__file__).resolve().parent / "fake_fleet.py"
 PAPER = ROOT / "scenarios" / "paper.toml"
+START_S = 180.0
 
 
 class Proc:
@@ -147,7 +150,7 @@ def start_router(run: str | None = None, port: int | None = None) -> tuple[Proc,
     args = [PY, "-m", "fleet.router", "--listen", ep] + (["--run", run] if run else [])
     p = Proc(args, name="router")
     try:
-        p.wait_line("router listening on", timeout=20)
+        p.wait_line("router listening on", timeout=START_S)
     except Exception:
         p.stop()
         raise
@@ -158,7 +161,7 @@ def start_fake_fleet(endpoint: str, run: str, scenario: Path = PAPER, rate: floa
     p = Proc([PY, str(FAKE_FLEET), "--connect", endpoint, "--run", run, "--scenario", str(scenario),
               "--rate", str(rate)], name="fake-fleet")
     try:
-        p.wait_line("fake fleet ready", timeout=30)
+        p.wait_line("fake fleet ready", timeout=START_S)
     except Exception:
         p.stop()
         raise
@@ -172,7 +175,7 @@ def start_viewer(endpoint: str, run: str, port: int, scenario: Path | None = PAP
     args += extra or []
     p = Proc(args, name="viewer")
     try:
-        line = p.wait_line("viewer ready", timeout=60)
+        line = p.wait_line("viewer ready", timeout=START_S)
     except Exception:
         p.stop()
         raise

@@ -1,10 +1,19 @@
-"""End to end: `fleet demo` (the real realtime fleet + the viewer) driven from a real browser.
+"""End to end: `fleet demo` (the real fleet processes + the viewer) driven from a real browser.
+
+The module's fleet is `fleet demo --mode lockstep --pace 0.5`: the real router, plant, netem node and
+one agent process per vessel, in deterministic lockstep paced to at most half real time, with the
+viewer at 5 Hz and no trails. What these tests claim (the GUI's edits reach every agent, the fleet
+takes the new shape, refusals publish nothing, a cut drops on one direction only, Ctrl-C leaves
+nothing) does not need realtime; a paced lockstep fleet gives the same numbers on a busy or slow
+machine, only later, and leaves the browser most of the CPU. The default realtime `fleet demo` is
+started by the Ctrl-C test (its own fleet: page served, fleet ready, nothing left behind).
 
 The test reads the fleet's own traffic from zenoh (a client of the demo's router on 127.0.0.1):
 VesselState for the shape error, Telemetry for the applied formation version, LinkStatsMsg for the
-drops, Formation for what the viewer published. Deadlines are in simulated time where the claim is
-about the fleet (the shape error falls below 0.5 within 20 s of simulated time after the edit) and
-in wall time only as a guard.
+drops, Formation for what the viewer published. Claims about the fleet wait in simulated time
+(`Watch.until_sim`: the shape error falls below 0.5 within 20 s of simulated time after the edit),
+with a stall detector instead of a wall deadline: the wait fails when simulated time stops moving
+for STALL_S. Waits on the page use its patience (`ViewerPage.patience_s`, from its measured load).
 """
 
 from __future__ import annotations
@@ -27,6 +36,17 @@ from fleet.session import free_tcp_port, make_config, open_session
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(900)]
 
 SC = load_scenario(fp.PAPER)
+#: the module's demo: deterministic lockstep at most at half real time, viewer at 5 Hz, no trails
+DEMO_ARGS = ["--mode", "lockstep", "--pace", "0.5", "--rate", "5", "--no-trails"]
+#: the simulated clock not moving for this long (wall s) means the fleet is wedged; generous: a
+#: paced step is 20 ms of wall time, a 6x slower busy machine makes it ~0.5 s
+STALL_S = 60.0
+#: simulated seconds in which the paper's square forms from its initial conditions (about 6 s, see
+#: docs/paper-results.md; 3x margin)
+FORM_SIM_S = 20.0
+#: the fleet's start: imports and compiled code loaded from the numba cache in 8 processes at once;
+#: ~10 s quiet here, 240 s covers a cold cache on a slow, busy machine
+START_S = 300.0
 EDGES = SC.edges
 
 
@@ -97,6 +117,8 @@ class Watch:
         return float(shape_error(eta=self.eta, delta=delta, edges=EDGES))
 
     def until(self, pred, timeout: float, what: str):
+        """Wait (wall time) for ``pred()``: for what the browser and the viewer do, ``timeout``
+        being the page's patience."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if not self.proc.alive():
@@ -107,12 +129,38 @@ class Watch:
             if r:
                 return r
             time.sleep(0.05)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+    def until_sim(self, pred, sim_s: float, what: str):
+        """Wait for ``pred()`` within ``sim_s`` seconds of SIMULATED time from now; fails when the
+        simulated clock stalls for STALL_S of wall time (a dead or wedged fleet), never because the
+        machine is slow."""
+        self.poll()
+        t0 = self.sim_t()
+        last_t, last_move = t0, time.monotonic()
+        while True:
+            if not self.proc.alive():
+                raise AssertionError(f"the demo exited (rc {self.proc.p.returncode}) while waiting for {what}:\n"
+                                     f"{self.proc.stderr()}")
+            self.poll()
+            r = pred()
+            if r:
+                return r
+            t = self.sim_t()
+            if np.isfinite(t) and not (t <= last_t):
+                last_t, last_move = t, time.monotonic()
+            if np.isfinite(t) and np.isfinite(t0) and t - t0 > sim_s:
+                raise AssertionError(f"{what}: not within {sim_s} s of simulated time")
+            if time.monotonic() - last_move > STALL_S:
+                raise AssertionError(f"{what}: simulated time stalled at {last_t:.2f} s for {STALL_S:.0f} s")
+            if not np.isfinite(t0):
+                t0 = t
+            time.sleep(0.05)
 
 
-def _start_demo(stack: contextlib.ExitStack) -> dict:
+def _start_demo(stack: contextlib.ExitStack, extra: list[str] = DEMO_ARGS) -> dict:
     port = free_tcp_port()
-    proc = fp.Proc([fp.PY, "-m", "fleet.cli", "demo", "--port", str(port)], name="demo")
+    proc = fp.Proc([fp.PY, "-m", "fleet.cli", "demo", "--port", str(port)] + extra, name="demo")
     info = dict(proc=proc, run=None)
 
     def cleanup() -> None:
@@ -127,9 +175,9 @@ def _start_demo(stack: contextlib.ExitStack) -> dict:
                     pass
 
     stack.callback(cleanup)
-    line = proc.wait_line("viewer ready", timeout=240)
+    line = proc.wait_line("viewer ready", timeout=START_S)
     url = line.split("url=", 1)[1].split()[0]
-    ready = proc.wait_line(lambda s: "fleet ready" in s, timeout=5)
+    ready = proc.wait_line(lambda s: "fleet ready" in s, timeout=START_S)
     run = info["run"] = ready.split("run=", 1)[1].split()[0]
     endpoint = ready.split("router=", 1)[1].split()[0]
     assert endpoint.startswith("tcp/127.0.0.1:") and url.startswith("http://127.0.0.1:")
@@ -140,27 +188,20 @@ def _start_demo(stack: contextlib.ExitStack) -> dict:
 
 @pytest.fixture(scope="module")
 def demo():
-    """`fleet demo` with the fleet holding its initial square. A realtime fleet that diverges in
-    its start transient (seen only on an overloaded machine: load average > 10) is restarted
-    once, with a warning: this module tests the viewer's path, the fleet has its own tests."""
-    with contextlib.ExitStack() as outer:
-        for attempt in (1, 2):
-            stack = outer.enter_context(contextlib.ExitStack())
-            info = _start_demo(stack)
-            try:
-                converged(info["watch"])
-                break
-            except AssertionError as exc:
-                if attempt == 2 or info["proc"].alive():
-                    raise
-                print(f"WARNING: the demo's fleet died before converging (load {os.getloadavg()}), "
-                      f"restarting it once: {exc}")
-                stack.close()
+    """`fleet demo` (paced lockstep, DEMO_ARGS) with the fleet holding its initial square."""
+    with contextlib.ExitStack() as stack:
+        info = _start_demo(stack)
+        converged(info["watch"])
         yield info
 
 
 def converged(w: Watch) -> None:
-    w.until(lambda: w.shape(SC.delta) < 0.5, 120, "the initial formation (shape error < 0.5)")
+    w.until_sim(lambda: w.shape(SC.delta) < 0.5, FORM_SIM_S, "the initial formation (shape error < 0.5)")
+
+
+def _formation_with(w: Watch, i: int, j: int, xyz: tuple[float, float, float], after: int = 0):
+    return next((f for f in w.formations[after:]
+                 if any((a, b) == (i, j) and tuple(d[:3]) == xyz for a, b, d in f.edges)), None)
 
 
 def test_e2e_delta_edit_reaches_every_agent_and_the_fleet_takes_the_shape(demo, open_page, screenshot_path):
@@ -171,11 +212,10 @@ def test_e2e_delta_edit_reaches_every_agent_and_the_fleet_takes_the_shape(demo, 
     vp.fill("Delta x (m)", "-14")
     vp.fill("Delta y (m)", "3")
     vp.fill("Delta z (m)", "0")
-    vp.click("Apply Delta")
-    form = w.until(
-        lambda: next((f for f in w.formations
-                      if any((i, j) == (2, 3) and tuple(d[:3]) == (-14.0, 3.0, 0.0) for i, j, d in f.edges)), None),
-        30, "the Formation message")
+    w.poll()
+    n0 = len(w.formations)
+    vp.click("Apply Delta", done=lambda: (w.poll(), _formation_with(w, 2, 3, (-14.0, 3.0, 0.0), n0))[1])
+    form = w.until(lambda: _formation_with(w, 2, 3, (-14.0, 3.0, 0.0), n0), vp.patience_s, "the Formation message")
     t_pub = w.sim_t()
     assert form.reference == "slots"
     new = SC.delta.copy()
@@ -183,13 +223,12 @@ def test_e2e_delta_edit_reaches_every_agent_and_the_fleet_takes_the_shape(demo, 
     new[2, 1, :3] = [14.0, -3.0, 0.0]
     s_pub = w.shape(new)
     assert s_pub > 0.5, s_pub  # the fleet was not in the new shape when it was sent
-    # every agent applies it (its telemetry), and the page says so
-    w.until(lambda: bool(np.all(w.fv >= form.version)), 30, "every agent to report the version")
-    vp.text_visible(rf"version {form.version} applied by 4/4 agents", timeout=30)
+    # every agent applies it (its telemetry) within a second of simulated time, and the page says so
+    w.until_sim(lambda: bool(np.all(w.fv >= form.version)), 1.0, "every agent to report the version")
+    vp.text_visible(rf"version {form.version} applied by 4/4 agents")
     # the fleet takes the new shape within 20 s of simulated time
-    w.until(lambda: w.shape(new) < 0.5 or w.sim_t() - t_pub > 20.0, 180, "20 s of simulated time")
+    w.until_sim(lambda: w.shape(new) < 0.5, 20.0, "the new shape (shape error < 0.5)")
     t_done = w.sim_t()
-    assert w.shape(new) < 0.5, f"shape error {w.shape(new):.3f} after {t_done - t_pub:.1f} s of simulated time"
     print(f"shape error {s_pub:.2f} -> {w.shape(new):.3f} (< 0.5) within {t_done - t_pub:.2f} s of simulated time")
     if screenshot_path is not None:
         from screenshot import readme_screenshot
@@ -200,40 +239,44 @@ def test_e2e_delta_edit_reaches_every_agent_and_the_fleet_takes_the_shape(demo, 
 def test_e2e_invalid_value_is_refused_and_nothing_is_published(demo, open_page):
     w: Watch = demo["watch"]
     vp = open_page(demo["url"])
+    vp.select("Edge", "3-4")
     w.poll()
     n0 = len(w.formations)
-    vp.select("Edge", "3-4")
     vp.fill("Delta z (m)", "-9999")
-    vp.click("Apply Delta")
-    vp.text_visible(r"refused: Delta_34 z = -9999 m is out of range", timeout=30)
+    refusal = r"refused: Delta_34 z = -9999 m is out of range"
+    vp.click("Apply Delta", done=lambda: vp.has_text(refusal))
+    vp.text_visible(refusal)
     # sentinel: the next valid edit from the same viewer is the only new Formation
     vp.fill("Delta z (m)", "0")
-    vp.click("Apply Delta")
-    w.until(lambda: len(w.formations) > n0, 30, "the valid edit")
-    time_ok = [f for f in w.formations[n0:]]
-    assert len(time_ok) == 1
-    assert all(abs(x) <= 500 for f in time_ok for _, _, d in f.edges for x in d)
+    vp.click("Apply Delta", done=lambda: (w.poll(), len(w.formations) > n0)[1])
+    w.until(lambda: len(w.formations) > n0, vp.patience_s, "the valid edit")
+    new = w.formations[n0:]
+    assert len(new) == 1, [f.version for f in new]
+    assert all(abs(x) <= 500 for f in new for _, _, d in f.edges for x in d)
 
 
 def test_e2e_link_cut_shows_drops(demo, open_page):
     w: Watch = demo["watch"]
     vp = open_page(demo["url"])
-    w.until(lambda: "3->4" in w.links, 30, "link statistics")
+    w.until_sim(lambda: "3->4" in w.links, 5.0, "link statistics")
     d0 = w.links["3->4"].dropped
     vp.select("Link", "3->4")
     vp.check("Cut link")
-    vp.click("Apply link")
-    vp.text_visible(r"netem applied #\d+ '3->4: cut'", timeout=30)
-    w.until(lambda: w.links["3->4"].dropped > d0 + 20, 30, "drops on the cut link 3->4")
+    applied = r"netem applied #\d+ '3->4: cut'"
+    vp.click("Apply link", done=lambda: vp.has_text(applied))
+    vp.text_visible(applied)
+    # 20 drops at 100 Hz control are 0.2 s of simulated time; statistics come at ~2 Hz
+    w.until_sim(lambda: w.links["3->4"].dropped > d0 + 20, 5.0, "drops on the cut link 3->4")
     d43 = w.links["4->3"].dropped
     row = vp.page.locator("tr:not(.u-series)", has_text="3->4")
     from playwright.sync_api import expect
 
-    expect(row).to_contain_text("cut", timeout=20_000)
+    expect(row).to_contain_text("cut")
     # heal it
     vp.check("Cut link", False)
-    vp.click("Apply link")
-    vp.text_visible(r"netem applied #\d+ '3->4: clear'", timeout=30)
+    healed = r"netem applied #\d+ '3->4: clear'"
+    vp.click("Apply link", done=lambda: vp.has_text(healed))
+    vp.text_visible(healed)
     w.poll()
     assert w.links["4->3"].dropped == d43  # the reverse direction never dropped
 
@@ -241,11 +284,32 @@ def test_e2e_link_cut_shows_drops(demo, open_page):
 def test_e2e_demo_stops_everything_on_ctrl_c(demo):
     proc: fp.Proc = demo["proc"]
     run = demo["run"]
+    _ctrl_c_leaves_nothing(proc, run)
+
+
+def test_default_realtime_demo_serves_the_viewer_and_stops_on_ctrl_c():
+    """The README's main job as a user starts it (`fleet demo`: realtime, 100 Hz): the page is
+    served, the fleet reports ready and moves, and Ctrl-C leaves nothing behind."""
+    import urllib.request
+
+    with contextlib.ExitStack() as stack:
+        info = _start_demo(stack, extra=[])
+        with urllib.request.urlopen(info["url"], timeout=60) as r:  # 127.0.0.1 only (asserted above)
+            assert r.status == 200 and b"<html" in r.read(2000).lower()
+        w: Watch = info["watch"]
+        w.until(lambda: np.isfinite(w.sim_t()) and w.sim_t() > 0.5, START_S, "the realtime fleet's states")
+        _ctrl_c_leaves_nothing(info["proc"], info["run"])
+
+
+def _ctrl_c_leaves_nothing(proc: fp.Proc, run: str) -> None:
     assert pids_with(run), "the fleet's processes should be running"
     proc.p.send_signal(signal.SIGINT)  # Ctrl-C (to the demo only: the fleet is in its own group)
-    rc = proc.p.wait(timeout=30)
+    rc = proc.p.wait(timeout=60)
     assert rc == 0, proc.stderr()
+    # the demo stops its fleet before it exits (SIGTERM, then SIGKILL of the group after 8 s)
+    left = pids_with(run)
     deadline = time.monotonic() + 15
-    while pids_with(run) and time.monotonic() < deadline:
+    while left and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert pids_with(run) == [], "processes left behind"
+        left = pids_with(run)
+    assert left == [], f"processes left behind: {left}"

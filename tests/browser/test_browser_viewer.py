@@ -2,7 +2,9 @@
 
 The fake fleet records every Formation / NetemConfig / Command it receives (its stdout), so the
 tests assert what reached the fleet; the page is checked through its DOM (viser's GUI), the scene
-through pixel statistics of the canvas against a viewer of an empty run.
+through pixel statistics of the canvas against a viewer of an empty run. The viewer runs at 5 Hz
+without trails and the pages are small (software WebGL); every wait is the page's patience
+(`ViewerPage.patience_s`, from its measured load), and an "Apply" is clicked once, checked.
 """
 
 from __future__ import annotations
@@ -40,12 +42,14 @@ def test_screenshot_shows_the_vessels(fake_setup, open_page, tmp_path):
     # the same viewer on a run without any fleet: grid, background, no vessels
     empty, empty_url = fp.start_viewer(ep, f"{run}-empty", free_tcp_port(), extra=["--reference", "slots"])
     try:
-        ve = open_page(empty_url)
-        vf = open_page(url)
+        from browserutil import SMALL_VIEWPORT
+
+        ve = open_page(empty_url, viewport=SMALL_VIEWPORT)
+        vf = open_page(url, viewport=SMALL_VIEWPORT)
         for vp in (ve, vf):
             vp.dismiss_notifications()
-        # software WebGL: poll the canvas until the vessels are drawn (or the deadline)
-        deadline = time.monotonic() + 90
+        # software WebGL: poll the canvas until the vessels are drawn (or the page's patience)
+        deadline = time.monotonic() + vf.patience_s
         full = 0.0
         while time.monotonic() < deadline:
             png = vf.canvas_png()
@@ -72,12 +76,12 @@ def test_delta_edit_through_the_gui_reaches_every_agent(fake_setup, open_page):
     vp.fill("Delta x (m)", "-14")
     vp.fill("Delta y (m)", "2.5")
     vp.fill("Delta z (m)", "0")
-    vp.click("Apply Delta")
-    ev = fake.wait_event(
-        lambda e: e.get("event") == "formation" and any(i == 2 and j == 3 and d[:3] == [-14.0, 2.5, 0.0]
-                                                        for i, j, d in e["edges"]),
-        timeout=30,
-    )
+    def is_edit(e: dict) -> bool:
+        return e.get("event") == "formation" and any(i == 2 and j == 3 and d[:3] == [-14.0, 2.5, 0.0]
+                                                     for i, j, d in e["edges"])
+
+    vp.click("Apply Delta", done=lambda: any(is_edit(e) for e in formation_events(fake, n0)))
+    ev = fake.wait_event(is_edit, timeout=vp.patience_s)
     assert len(formation_events(fake)) == n0 + 1  # one edit, one message (not one per keystroke)
     # every agent reports the version, and the page says so
     vp.text_visible(rf"version {ev['version']} applied by 4/4 agents", timeout=30)
@@ -94,13 +98,14 @@ def test_invalid_value_is_refused_and_nothing_is_published(fake_setup, open_page
     n0 = len(formation_events(fake))
     vp.select("Edge", "1-2")
     vp.fill("Delta x (m)", "9999")
-    vp.click("Apply Delta")
-    vp.text_visible(r"refused: Delta_12 x = 9999 m is out of range", timeout=20)
+    refusal = r"refused: Delta_12 x = 9999 m is out of range"
+    vp.click("Apply Delta", done=lambda: vp.has_text(refusal))
+    vp.text_visible(refusal)
     # sentinel: a valid edit through the same viewer; it must be the only new formation
     vp.fill("Delta x (m)", "0.5")
-    vp.click("Apply Delta")
+    vp.click("Apply Delta", done=lambda: len(formation_events(fake, n0)) > 0)
     fake.wait_event(lambda e: e.get("event") == "formation"
-                    and any(i == 1 and j == 2 and d[0] == 0.5 for i, j, d in e["edges"]), timeout=30)
+                    and any(i == 1 and j == 2 and d[0] == 0.5 for i, j, d in e["edges"]), timeout=vp.patience_s)
     new = formation_events(fake, n0)
     assert len(new) == 1, new
     assert all(abs(d[0]) <= 500 for e in new for _, _, d in e["edges"])
@@ -112,8 +117,9 @@ def test_link_cut_through_the_gui_shows_drops(fake_setup, open_page):
     page = vp.page
     vp.select("Link", "2->3")
     vp.check("Cut link")
-    vp.click("Apply link")
-    ev = fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "2->3: cut", timeout=30)
+    n0 = len(fake.events("netem_config"))
+    vp.click("Apply link", done=lambda: len(fake.events("netem_config")) > n0)
+    ev = fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "2->3: cut", timeout=vp.patience_s)
     vp.text_visible(rf"netem applied #{ev['version']} '2->3: cut'", timeout=20)
     # the link table shows the cut and the drops growing on 2->3 (not on 3->2)
     row = page.locator("tr:not(.u-series)", has_text="2->3")  # (the plot legends are tables too)
@@ -123,18 +129,16 @@ def test_link_cut_through_the_gui_shows_drops(fake_setup, open_page):
 
     from playwright.sync_api import expect
 
-    expect(row).to_contain_text("cut", timeout=20_000)
+    expect(row).to_contain_text("cut")
     d1 = dropped()
-    deadline = time.monotonic() + 30
-    while dropped() <= d1 + 5:
-        assert time.monotonic() < deadline, "no drops on the cut link"
-        time.sleep(0.3)
+    vp.wait_until(lambda: dropped() > d1 + 5, "drops on the cut link")
     assert "cut" not in page.locator("tr:not(.u-series)", has_text="3->2").inner_text()
     # heal it again (the module's fleet is shared by the other tests)
     vp.check("Cut link", False)
-    vp.click("Apply link")
-    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "2->3: clear", timeout=30)
-    expect(row).not_to_contain_text("cut", timeout=20_000)
+    n1 = len(fake.events("netem_config"))
+    vp.click("Apply link", done=lambda: len(fake.events("netem_config")) > n1)
+    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "2->3: clear", timeout=vp.patience_s)
+    expect(row).not_to_contain_text("cut")
 
 
 def test_invalid_link_value_is_refused(fake_setup, open_page):
@@ -143,28 +147,33 @@ def test_invalid_link_value_is_refused(fake_setup, open_page):
     n0 = len(fake.events("netem_config"))
     vp.select("Link", "1->2")
     vp.fill("Loss (%)", "150")
-    vp.click("Apply link")
-    vp.text_visible(r"refused: loss must be a percentage in \[0, 100\]", timeout=20)
+    refusal = r"refused: loss must be a percentage in \[0, 100\]"
+    vp.click("Apply link", done=lambda: vp.has_text(refusal))
+    vp.text_visible(refusal)
     vp.fill("Loss (%)", "1")
-    vp.click("Apply link")
-    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "1->2: loss 1%", timeout=30)
+    vp.click("Apply link", done=lambda: len(fake.events("netem_config")) > n0)
+    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "1->2: loss 1%", timeout=vp.patience_s)
     assert [e["spec"] for e in fake.events("netem_config")[n0:]] == ["1->2: loss 1%"]
     vp.fill("Loss (%)", "0")
-    vp.click("Apply link")
-    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "1->2: clear", timeout=30)
+    vp.click("Apply link", done=lambda: len(fake.events("netem_config")) > n0 + 1)
+    fake.wait_event(lambda e: e.get("event") == "netem_config" and e["spec"] == "1->2: clear", timeout=vp.patience_s)
 
 
 def test_plant_buttons(fake_setup, open_page):
     _, _, fake, url = fake_setup
     vp = open_page(url)
     vp.expand("Plant")
-    vp.click("Pause")
-    fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "pause", timeout=30)
-    vp.text_visible(r"\(paused\)", timeout=20)
-    vp.click("Resume")
-    fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "resume", timeout=30)
+
+    def command(name: str, args: dict | None = None):
+        return lambda: any(e["name"] == name and (args is None or e["args"] == args) for e in fake.events("command"))
+
+    vp.click("Pause", done=command("pause"))
+    fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "pause", timeout=vp.patience_s)
+    vp.text_visible(r"\(paused\)")
+    vp.click("Resume", done=command("resume"))
+    fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "resume", timeout=vp.patience_s)
     vp.check("Disturbance")
     vp.fill("Amplitude (N)", "80")
-    vp.click("Apply disturbance")
+    vp.click("Apply disturbance", done=command("set_disturbance", {"enabled": True, "amplitude": 80.0}))
     fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "set_disturbance"
-                    and e["args"] == {"enabled": True, "amplitude": 80.0}, timeout=30)
+                    and e["args"] == {"enabled": True, "amplitude": 80.0}, timeout=vp.patience_s)
