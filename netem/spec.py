@@ -449,7 +449,7 @@ class LinkSpec:
                 raise SpecError(f"acoustic: expected an AcousticSpec or None, got {self.acoustic!r}")
             if self.rate_bit_s is not None:
                 raise SpecError("rate: an acoustic link's rate is its modem's (acoustic ... bitrate RATE), not tc's rate")
-            if self.reorder_prob > 0.0:
+            if self.reorder_prob or self.reorder_correlation or self.reorder_gap != 1:
                 raise SpecError("reorder: an acoustic link's arrival order is set by its physics, not by tc's reorder")
 
     def __str__(self) -> str:

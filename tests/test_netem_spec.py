@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from netem import (
+    AcousticSpec,
     GilbertElliottLoss,
     LinkSpec,
     NetemSpec,
@@ -174,12 +175,33 @@ _losses = st.one_of(
 )
 
 
+_acoustic = st.builds(
+    AcousticSpec,
+    sound_speed_m_s=st.floats(min_value=1e-3, max_value=1e5, allow_subnormal=False),
+    freq_hz=st.floats(min_value=1e-3, max_value=1e7, allow_subnormal=False),
+    source_level_db=st.floats(min_value=-300.0, max_value=300.0, allow_subnormal=False),
+    noise_level_db=st.floats(min_value=-300.0, max_value=300.0, allow_subnormal=False),
+    spread=st.floats(min_value=0.0, max_value=4.0, allow_subnormal=False),
+    bitrate_bit_s=st.floats(min_value=1.0, max_value=1e12, allow_nan=False),
+    bits=st.integers(1, 100_000),
+    range_m=st.floats(min_value=1e-3, max_value=1e8, allow_subnormal=False),
+    modulation=st.sampled_from(["bpsk", "fsk"]),
+    queue=st.integers(0, 1000),
+)
+
+
 @st.composite
 def link_specs(draw: st.DrawFn) -> LinkSpec:
     delay = draw(_time)
+    acoustic = draw(st.one_of(st.none(), st.just(AcousticSpec()), _acoustic))
     rate = draw(st.one_of(st.none(), st.floats(min_value=1.0, max_value=1e13, allow_nan=False)))
+    if acoustic is not None:  # an acoustic link has its modem's bitrate and no tc reorder
+        rate = None
+        delay_for_reorder = 0.0
+    else:
+        delay_for_reorder = delay
     cells = draw(st.tuples(st.integers(-64, 64), st.integers(0, 128), st.integers(-8, 8))) if rate is not None else (0, 0, 0)
-    reorder = draw(_prob) if delay > 0 else 0.0
+    reorder = draw(_prob) if delay_for_reorder > 0 else 0.0
     return LinkSpec(
         delay_s=delay,
         jitter_s=draw(_time),
@@ -189,14 +211,15 @@ def link_specs(draw: st.DrawFn) -> LinkSpec:
         duplicate_prob=draw(_prob),
         duplicate_correlation=draw(_prob),
         reorder_prob=reorder,
-        reorder_correlation=draw(_prob) if delay > 0 else 0.0,
-        reorder_gap=draw(st.integers(1, 1000)),
+        reorder_correlation=draw(_prob) if delay_for_reorder > 0 else 0.0,
+        reorder_gap=draw(st.integers(1, 1000)) if acoustic is None else 1,
         rate_bit_s=rate,
         packet_overhead=cells[0],
         cell_size=cells[1],
         cell_overhead=cells[2],
         fifo=draw(st.booleans()),
         cut=draw(st.booleans()),
+        acoustic=acoustic,
     )
 
 
