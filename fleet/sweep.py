@@ -16,6 +16,10 @@ written without one; several --grid options form the cartesian product):
   rate=64kbit,1mbit  -> "rate 64kbit"
   stale=hold,predict,drop -> the agents' stale-neighbour policy (overrides the scenario's [stale]
                         policy for every agent; its timeout stays; in-process engine only)
+  spacing=0.5,1,2,4  -> a scale factor on the formation: every Delta_ij (its x, y, z) and the initial
+                        positions' offsets from their centroid are multiplied by it, so the fleet starts
+                        and is asked to stay that much wider (with acoustic links: that much farther
+                        apart). In-process engine only.
 
 `--netem WORDS` adds fixed words to every cell ("distribution normal"). A cell's words become the
 default of every link (replacing a scenario [netem] default); the scenario's per-link overrides are
@@ -108,7 +112,7 @@ class Axis:
 
 
 NETEM_AXES = ("delay", "jitter", "loss", "duplicate", "reorder", "rate")
-OTHER_AXES = ("stale",)
+OTHER_AXES = ("stale", "spacing")
 AXIS_NAMES = NETEM_AXES + OTHER_AXES
 _VALUE_RE = re.compile(r"^\s*([-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)\s*([A-Za-z%]*)\s*$")
 
@@ -135,6 +139,16 @@ def parse_grid(text: str) -> Axis:
             if v not in POLICIES:
                 raise SweepError(f"--grid {text!r}: stale policy must be one of {', '.join(POLICIES)}, got {v!r}")
         values = raw
+    elif name == "spacing":
+        values = []
+        for v in raw:
+            try:
+                f = float(v)
+            except ValueError:
+                f = math.nan
+            if not (_VALUE_RE.match(v) and not _VALUE_RE.match(v).group(2) and math.isfinite(f) and f > 0):
+                raise SweepError(f"--grid {text!r}: spacing is a scale factor > 0 without a unit, got {v!r}")
+            values.append(v)
     else:
         parts = []
         for v in raw:
@@ -237,10 +251,29 @@ def _link_totals(links: dict | None) -> dict | None:
     return {k: int(sum(int(s.get(k) or 0) for s in links.values())) for k in LINK_KEYS}
 
 
+def scale_spacing(sc, *, factor: float):
+    """Scenario `sc` with its formation `factor` times wider: Delta_ij[:3] * factor, and the initial
+    positions' offsets from their centroid * factor (attitudes, velocities and the reference unchanged)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    if not (math.isfinite(factor) and factor > 0):
+        raise SweepError(f"spacing: expected a scale factor > 0, got {factor!r}")
+    delta = sc.delta.copy()
+    delta[:, :, :3] *= factor
+    eta0 = sc.eta0.copy()
+    c = eta0[:, :3].mean(axis=0)
+    eta0[:, :3] = c + (eta0[:, :3] - c) * factor
+    return replace(sc.with_delta(delta), eta0=eta0)
+
+
 def _load_run(task: dict):
     from fleet.scenario import configure, parse_scenario
 
     sc = parse_scenario(task["scenario_text"], source=task["scenario_source"])
+    if task.get("spacing") is not None:
+        sc = scale_spacing(sc, factor=float(task["spacing"]))
     return configure(sc, controller=task["controller"], case=task["case"], reference=task["reference"],
                      t_end=task["t_end"], control_hz=task["control_rate"], seed=task["seed"])
 
@@ -342,8 +375,8 @@ def run_lockstep(task: dict) -> dict:
 
     t0 = time.perf_counter()
     row = _base_row(task)
-    if task.get("stale"):
-        row["error"] = "the stale axis is not available with --engine lockstep"
+    if task.get("stale") or task.get("spacing") is not None:
+        row["error"] = "the stale and spacing axes are not available with --engine lockstep"
         return _finish_row(row, None, None, t0, "lockstep")
     path, tmp = _scenario_file_for(task)
     timeout = task.get("timeout") or 600.0
@@ -862,6 +895,8 @@ def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
         raise SweepError(f"--grid: axis given twice ({', '.join(names)})")
     if "stale" in names and cfg.engine == "lockstep":
         raise SweepError("--grid stale=...: the stale axis needs the in-process engine (agents read [stale] from the scenario)")
+    if "spacing" in names and cfg.engine == "lockstep":
+        raise SweepError("--grid spacing=...: the spacing axis needs the in-process engine (the nodes read the scenario file)")
     path = Path(cfg.scenario)
     sc = load_scenario(path)
     text = path.read_text()
@@ -885,7 +920,7 @@ def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
                 tasks.append({
                     "id": task_id(cell=cell, controller=c, seed=seed), "scenario_text": text,
                     "scenario_source": str(path.resolve()), "cell": dict(cell), "netem": words,
-                    "stale": cell.get("stale"), "controller": c, "seed": seed, "case": cfg.case,
+                    "stale": cell.get("stale"), "spacing": cell.get("spacing"), "controller": c, "seed": seed, "case": cfg.case,
                     "reference": cfg.reference, "t_end": cfg.t_end, "control_rate": cfg.control_rate,
                     "engine": cfg.engine, "timeout": cfg.timeout,
                 })

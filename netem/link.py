@@ -347,8 +347,8 @@ class Link:
             t: send time (s), finite.
             payload: any object; delivered as is (not copied).
             size_bytes: message size (bytes) for the rate limit, >= 0.
-            distance_m: the TRUE sender-receiver distance (m) at ``t``; required (finite, >= 0)
-                on an acoustic link, ignored otherwise.
+            distance_m: the TRUE sender-receiver distance (m) at ``t``; required (>= 0) on an
+                acoustic link (NaN or inf: out of range, the message is lost), ignored otherwise.
         """
         if not math.isfinite(t):
             raise ValueError(f"t: expected a finite time (s), got {t!r}")
@@ -389,8 +389,10 @@ class Link:
 
     def _send_acoustic(self, t: float, payload: object, distance_m: float | None) -> None:
         """``send`` on an acoustic link (see the module docstring, "Acoustic links")."""
-        if distance_m is None or not (math.isfinite(distance_m) and distance_m >= 0.0):
-            raise ValueError(f"distance_m: an acoustic link needs the finite sender-receiver distance (m), got {distance_m!r}")
+        if distance_m is None or distance_m < 0.0:
+            raise ValueError(f"distance_m: an acoustic link needs the sender-receiver distance (m) >= 0, got {distance_m!r}")
+        if not math.isfinite(distance_m):  # a diverged run: out of range, lost (PER = 1), never a crash
+            distance_m = math.inf
         self._sent += 1
         seq = self._sent
         if self._cut:

@@ -144,6 +144,11 @@ def test_acoustic_needs_a_distance() -> None:
     link = Link(parse_link_spec("acoustic"), seed=1)
     with pytest.raises(ValueError, match="distance"):
         link.send(t=0.0, payload=1)
+    with pytest.raises(ValueError, match="distance"):
+        link.send(t=0.0, payload=1, distance_m=-1.0)
+    for bad in (math.nan, math.inf):  # a diverged run's positions: lost, not a crash
+        link.send(t=0.0, payload=1, distance_m=bad)
+    assert link.deliver(t=1e9) == [] and link.stats.dropped == 2
     bus = LinkBus(spec=parse_netem_spec("acoustic"), n=2, adjacency=np.ones((2, 2)) - np.eye(2), seed=1)
     with pytest.raises(ValueError, match="positions"):
         bus.publish(src=0, t=0.0, payload=1)
