@@ -173,12 +173,15 @@ class ViewerPage:
         while box.input_value() != option:
             if time.monotonic() > deadline:
                 raise AssertionError(f"dropdown {label!r} never showed {option!r} (shows {box.input_value()!r})")
+            step_ms = self.patience_s * 1000 / 3
             try:
                 if opt.count() and opt.first.is_visible():
-                    opt.first.click(timeout=10_000)
+                    opt.first.click(timeout=step_ms)
+                elif box.get_attribute("aria-expanded") != "true":  # (a second click would close it)
+                    box.click(timeout=step_ms)
+                    opt.first.wait_for(state="visible", timeout=step_ms)
                 else:
-                    box.click(timeout=10_000)
-                    opt.first.wait_for(state="visible", timeout=10_000)
+                    opt.first.wait_for(state="visible", timeout=step_ms)
             except Exception as exc:  # noqa: BLE001 - a slow page: look again
                 print(f"[browser] select {label!r}={option!r}: {type(exc).__name__}, retrying")
             self.page.wait_for_timeout(100)
