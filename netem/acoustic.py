@@ -31,8 +31,12 @@ from __future__ import annotations
 from fleet import _numba_cache as _numba_cache  # noqa: F401  (before numba is imported)
 
 import math
+from typing import TYPE_CHECKING
 
 from numba import njit
+
+if TYPE_CHECKING:
+    from .spec import AcousticSpec
 
 __all__ = [
     "MODULATIONS",
@@ -42,6 +46,7 @@ __all__ = [
     "snr_db",
     "bit_error_rate",
     "packet_error_rate",
+    "link_budget",
 ]
 
 MODULATIONS: tuple[str, ...] = ("bpsk", "fsk")
@@ -100,3 +105,15 @@ def packet_error_rate(
     if ber >= 1.0:
         return 1.0
     return -math.expm1(bits * math.log1p(-ber))
+
+
+def link_budget(*, spec: "AcousticSpec", distance_m: float) -> tuple[float, float]:
+    """(SNR in dB, delivery probability 1 - PER) of an acoustic link ``spec`` at ``distance_m`` (m).
+
+    The same compiled functions the link uses; for displays (the viewer's edge colours).
+    """
+    alpha = thorp_db_per_km(spec.freq_hz * 1e-3)
+    snr = snr_db(distance_m, spec.spread, alpha, spec.source_level_db, spec.noise_level_db)
+    per = packet_error_rate(distance_m, spec.spread, alpha, spec.source_level_db, spec.noise_level_db, spec.bits,
+                            MODULATION_CODE[spec.modulation], spec.range_m)
+    return float(snr), 1.0 - float(per)

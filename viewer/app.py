@@ -51,6 +51,17 @@ MAX_SIGMA = 10.0
 MAX_AMPLITUDE = 1e5
 
 
+def acoustic_health(spec, p_src, p_dst) -> tuple[float | None, float | None]:
+    """(SNR dB, delivery probability) of an acoustic link between two TRUE positions (m); (None, None)
+    while a position is unknown."""
+    from netem.acoustic import link_budget
+
+    p0, p1 = np.asarray(p_src, dtype=float), np.asarray(p_dst, dtype=float)
+    if not (np.all(np.isfinite(p0)) and np.all(np.isfinite(p1))):
+        return None, None
+    return link_budget(spec=spec, distance_m=float(np.linalg.norm(p0 - p1)))
+
+
 class Result(NamedTuple):
     """What a handler did: ``ok`` (something was published), a message for the GUI, the
     version published (formation / netem config), if any."""
@@ -356,14 +367,17 @@ class ViewerNode:
             return self._refuse("formation", exc)
         return self._publish_formation(edit, f"slot of vessel {vessel} moved")
 
-    def on_link_apply(self, link: str, *, delay_ms=0.0, jitter_ms=0.0, loss_pct=0.0, cut: bool = False) -> Result:
-        """Build the tc-netem text for ``link`` ("all", "i->j", "i<->j") and publish it."""
+    def on_link_apply(self, link: str, *, delay_ms=0.0, jitter_ms=0.0, loss_pct=0.0, cut: bool = False,
+                      acoustic: str | None = None) -> Result:
+        """Build the tc-netem text for ``link`` ("all", "i->j", "i<->j") and publish it (``acoustic``:
+        the acoustic sub-words, None for a plain link)."""
         if self._pubs.get("netem_config") is None:
             return self._refuse("links", V.InputError("no zenoh session"))
         try:
             allowed = self.link_names if self.edges else None
             spec = V.build_link_spec(
-                link, delay_ms=delay_ms, jitter_ms=jitter_ms, loss_pct=loss_pct, cut=bool(cut), allowed=allowed
+                link, delay_ms=delay_ms, jitter_ms=jitter_ms, loss_pct=loss_pct, cut=bool(cut), allowed=allowed,
+                acoustic=acoustic,
             )
         except (V.InputError, ValueError, TypeError) as exc:
             return self._refuse("links", exc)
@@ -641,14 +655,36 @@ class ViewerNode:
         out = {}
         with self._lock:
             spec = self._link_spec
+            eta = self.eta_matrix()
             for name, w in self.links.items():
                 a, b = (int(x) for x in name.split("->"))
-                cut = bool(spec is not None and spec.for_link(src=a, dst=b).cut)
+                ls = spec.for_link(src=a, dst=b) if spec is not None else None
+                cut = bool(ls is not None and ls.cut)
                 st = w.last
+                snr = p_ok = None
+                if ls is not None and ls.acoustic is not None and a <= self.n and b <= self.n:
+                    snr, p_ok = acoustic_health(ls.acoustic, eta[a - 1, :3], eta[b - 1, :3])
                 out[(a, b)] = LinkHealth(
-                    delivered_ratio=w.ratio(), delay_ms=None if st is None else st.delay_mean_ms, cut=cut
+                    delivered_ratio=w.ratio(), delay_ms=None if st is None else st.delay_mean_ms, cut=cut,
+                    p_deliver=p_ok, snr_db=snr,
                 )
         return out
+
+    def acoustic_ranges(self) -> list[float | None] | None:
+        """Per vessel (0-based): the largest ``range`` of its outgoing acoustic links (m), None if it
+        has none; None when no link is acoustic."""
+        with self._lock:
+            spec = self._link_spec
+            if spec is None or self.adjacency is None:
+                return None
+            out: list[float | None] = [None] * self.n
+            for i in range(self.n):
+                for j in range(self.n):
+                    if i != j and (self.adjacency[i, j] > 0 or self.adjacency[j, i] > 0):
+                        ac = spec.for_link(src=i + 1, dst=j + 1).acoustic
+                        if ac is not None:
+                            out[i] = max(out[i] or 0.0, ac.range_m)
+        return out if any(r is not None for r in out) else None
 
     def link_fields(self, link: str) -> tuple[float, float, float, bool] | None:
         """(delay ms, jitter ms, loss %, cut) of a link in the fleet's current spec (for the GUI)."""
@@ -666,6 +702,25 @@ class ViewerNode:
         if ls.loss is not None and hasattr(ls.loss, "probability"):
             loss = 100.0 * float(ls.loss.probability)
         return ls.delay_s * 1e3, ls.jitter_s * 1e3, loss, bool(ls.cut)
+
+    def link_acoustic_words(self, link: str) -> str | None:
+        """The acoustic sub-words of a link in the fleet's current spec ("" for the defaults), None if
+        the link is not acoustic (for the GUI)."""
+        with self._lock:
+            spec = self._link_spec
+        if spec is None:
+            return None
+        if link in ("all", "*"):
+            ls = spec.default
+        else:
+            sep = "<->" if "<->" in link else "->"
+            a, b = (int(x) for x in link.split(sep))
+            ls = spec.for_link(src=a, dst=b)
+        if ls.acoustic is None:
+            return None
+        from netem.spec import LinkSpec, format_link_spec
+
+        return format_link_spec(LinkSpec(acoustic=ls.acoustic)).removeprefix("acoustic").strip()
 
     # ------------------------------------------------------------------ the loop
 
@@ -725,7 +780,7 @@ class ViewerNode:
                 labels.append(f"{i}" if st in ("ok", "unknown") else f"{i} ({st})")
             return SceneFrame(
                 t=t, eta=eta, status=status, offsets=self.offsets.copy(), reference_mode=self.reference_mode,
-                ref=ref, links=self.link_health(), labels=labels,
+                ref=ref, links=self.link_health(), labels=labels, ranges=self.acoustic_ranges(),
             )
 
     def step(self) -> None:

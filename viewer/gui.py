@@ -42,6 +42,9 @@ LABELS = dict(
     jitter="Jitter (ms)",
     loss="Loss (%)",
     cut="Cut link",
+    acoustic="Acoustic",
+    acoustic_words="Acoustic words",
+    show_range="Show acoustic range",
     apply_link="Apply link",
     disturbance="Disturbance",
     amplitude="Amplitude (N)",
@@ -105,6 +108,10 @@ class FleetGui:
             self.jitter = gui.add_number(LABELS["jitter"], 0.0, step=0.1)
             self.loss = gui.add_number(LABELS["loss"], 0.0, step=0.1)
             self.cut = gui.add_checkbox(LABELS["cut"], False)
+            self.acoustic = gui.add_checkbox(LABELS["acoustic"], False,
+                                             hint="an underwater acoustic modem: delay, loss follow the true range")
+            self.acoustic_words = gui.add_text(LABELS["acoustic_words"], "",
+                                               hint="e.g. sl 130dB nl 70dB modulation fsk range 1km (README)")
             self.apply_link = gui.add_button(LABELS["apply_link"])
             self.link_msg = gui.add_markdown(" ")
             self.link_table = gui.add_markdown("*no link statistics yet*")
@@ -127,6 +134,8 @@ class FleetGui:
             self.show_trails = gui.add_checkbox("Show trails", bool(getattr(node, "trails", True)))
             self.show_slots = gui.add_checkbox("Show slots", True)
             self.show_links = gui.add_checkbox("Show links", True)
+            self.show_range = gui.add_checkbox(LABELS["show_range"], False,
+                                               hint="each vessel's acoustic range (edges coloured by delivery probability)")
             self.show_axes = gui.add_checkbox("Show body axes", True)
             self.aim = gui.add_button("Reset camera")
         self._fill_delta_fields()
@@ -225,6 +234,9 @@ class FleetGui:
         delay, jitter, loss, cut = f
         self.delay.value, self.jitter.value = round(delay, 6), round(jitter, 6)
         self.loss.value, self.cut.value = round(loss, 6), cut
+        words = self.node.link_acoustic_words(self.link.value)
+        self.acoustic.value = words is not None
+        self.acoustic_words.value = words or ""
 
     @staticmethod
     def _show(md: Any, res) -> None:
@@ -266,6 +278,7 @@ class FleetGui:
             res = node.on_link_apply(
                 self.link.value, delay_ms=self.delay.value, jitter_ms=self.jitter.value,
                 loss_pct=self.loss.value, cut=self.cut.value,
+                acoustic=self.acoustic_words.value if self.acoustic.value else None,
             )
             self._show(self.link_msg, res)
 
@@ -325,6 +338,7 @@ class FleetGui:
             scene.show_trails = bool(self.show_trails.value)
             scene.show_slots = bool(self.show_slots.value)
             scene.show_links = bool(self.show_links.value)
+            scene.show_range = bool(self.show_range.value)
             scene.show_axes = bool(self.show_axes.value)
             with self._lock:
                 req, self._gizmo_request = self._gizmo_request, None
@@ -362,9 +376,12 @@ class FleetGui:
                 st = w.last
                 r = w.ratio()
                 a, b = (int(x) for x in name.split("->"))
-                cut = health.get((a, b)).cut if (a, b) in health else False
+                lh = health.get((a, b))
+                cut = lh.cut if lh is not None else False
                 delay = "-" if st is None or st.delay_mean_ms is None else f"{st.delay_mean_ms:.1f}"
                 flag = "**cut**" if cut else ""
+                if not cut and lh is not None and lh.p_deliver is not None and lh.snr_db is not None:
+                    flag = f"SNR {lh.snr_db:.1f} dB, p {100 * lh.p_deliver:.0f}%"
                 rows.append(
                     f"| {name} | {'-' if r is None else f'{100 * r:.0f}%'} | {0 if st is None else st.dropped} | {delay} | {flag} |"
                 )

@@ -42,6 +42,8 @@ __all__ = [
     "quat_wxyz_zyx",
     "quats_wxyz_zyx",
     "link_colour",
+    "delivery_colour",
+    "range_circles",
     "hull_mesh",
     "fin_mesh",
     "vessel_colour",
@@ -164,6 +166,27 @@ def link_colour(delivered_ratio: float | None, delay_ms: float | None, *, cut: b
     return tuple(int(round(x)) for x in c)  # type: ignore[return-value]
 
 
+def delivery_colour(p_deliver: float) -> tuple[int, int, int]:
+    """Acoustic link colour from its delivery probability at the current range: green (1) -> yellow
+    (0.5) -> red (0), the same ramp as :func:`link_colour`."""
+    p = min(1.0, max(0.0, float(p_deliver))) if math.isfinite(p_deliver) else 0.0
+    return link_colour(1.0 - 0.5 * (1.0 - p), None)
+
+
+def range_circles(centres: np.ndarray, radii: Sequence[float | None], *, segments: int = 48) -> np.ndarray:
+    """Line segments (K x 2 x 3) of a horizontal circle of radius ``radii[k]`` (m) around each centre
+    (N x 3); ``None``, non-finite or non-positive radii (and non-finite centres) draw nothing."""
+    a = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    ring = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
+    out = []
+    for c, r in zip(np.asarray(centres, dtype=float), radii):
+        if r is None or not (math.isfinite(r) and r > 0) or not np.all(np.isfinite(c)):
+            continue
+        p = c[None, :] + r * ring
+        out.append(np.stack([p[:-1], p[1:]], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 2, 3))
+
+
 def _dashes(p0: np.ndarray, p1: np.ndarray, dash: float = 0.6, gap: float = 0.5) -> np.ndarray:
     """Segments (K x 2 x 3) of a dashed line from p0 to p1."""
     v = p1 - p0
@@ -186,6 +209,10 @@ class LinkHealth:
     delivered_ratio: float | None = None
     delay_ms: float | None = None
     cut: bool = False
+    p_deliver: float | None = None
+    """acoustic links: the delivery probability at the current TRUE range (colours the edge)"""
+    snr_db: float | None = None
+    """acoustic links: the SNR (dB) at the current range"""
 
 
 @dataclass
@@ -202,6 +229,8 @@ class SceneFrame:
     links: dict[tuple[int, int], LinkHealth] = field(default_factory=dict)
     """Directed links (i, j), 1-based."""
     labels: Sequence[str] | None = None
+    ranges: Sequence[float | None] | None = None
+    """per vessel (0-based): its acoustic communication range (m), None if it has no acoustic link"""
 
 
 # ------------------------------------------------------------------------------ the scene
@@ -233,6 +262,7 @@ class FleetScene:
         self.show_trails = True
         self.show_slots = True
         self.show_links = True
+        self.show_range = False
         self.show_axes = True
         self._vis_cache: dict[int, bool] = {}
         self.anchor: np.ndarray | None = None
@@ -300,6 +330,9 @@ class FleetScene:
         self.links_cut.visible = False
         self.trails = sc.add_line_segments("/fleet/trails", empty, (0, 0, 0), thickness=0.05)
         self.trails.visible = False
+        self.range_rings = sc.add_line_segments("/fleet/links/range", empty, (70, 130, 200), thickness=0.05)
+        self.range_rings.visible = False
+        self._range_key: bytes | None = None
         self.ref_path = sc.add_line_segments("/fleet/reference/path", empty, (90, 90, 110), thickness=0.06)
         self.ref_path.visible = False
         self.ref_point = sc.add_icosphere(
@@ -420,6 +453,7 @@ class FleetScene:
             else:
                 self._vis(self.links, False)
                 self._vis(self.links_cut, False)
+            self._draw_ranges(pos, known, frame.ranges)
             # slots: in "slots" mode eta_i^d = eta^d + h_i (the ghost); without the trajectory
             # the ghosts show the desired shape around the fleet's centroid
             if centre is not None and h.shape == (n, 6):
@@ -462,7 +496,10 @@ class FleetScene:
                 if lh.cut:
                     cut_segs.append(_dashes(p0, mid))
                 else:
-                    c = link_colour(lh.delivered_ratio, lh.delay_ms)
+                    if lh.p_deliver is not None:  # acoustic: what the channel gives at this range now
+                        c = delivery_colour(lh.p_deliver)
+                    else:
+                        c = link_colour(lh.delivered_ratio, lh.delay_ms)
                     segs.append([p0, mid])
                     cols.append([c, c])
         if segs:
@@ -473,6 +510,22 @@ class FleetScene:
         if len(pts):
             self.links_cut.points = pts.astype(np.float32)
         self._vis(self.links_cut, len(pts) > 0)
+
+    def _draw_ranges(self, pos: np.ndarray, known: np.ndarray, ranges) -> None:
+        """Each vessel's acoustic range as a horizontal circle (View: "Show acoustic range"); sent at
+        ~5 Hz of frames, and only when it changed."""
+        if not self.show_range or not ranges:
+            self._vis(self.range_rings, False)
+            return
+        if self._frame_count % 4 != 1 and self._vis_cache.get(id(self.range_rings)):
+            return
+        centres = np.where(known[:, None], pos, np.nan)
+        segs = range_circles(centres, list(ranges))
+        key = np.round(segs, 1).tobytes()
+        if len(segs) and key != self._range_key:
+            self.range_rings.points = segs.astype(np.float32)
+            self._range_key = key
+        self._vis(self.range_rings, len(segs) > 0)
 
     def _draw_trails(self) -> None:
         segs, cols = [], []

@@ -335,9 +335,14 @@ def build_link_spec(
     loss_pct: object = 0.0,
     cut: bool = False,
     allowed: Sequence[str] | None = None,
+    acoustic: str | None = None,
 ) -> str:
     """tc-netem text with a link prefix from the GUI's fields, e.g.
     ``"2->3: delay 50ms 10ms loss 5%"``, ``"2->3: cut"``, ``"*: delay 20ms"``, ``"1->2: clear"``.
+
+    ``acoustic`` (None: not acoustic) is the acoustic sub-words, e.g. ``"sl 130dB modulation fsk"``
+    ("" for the defaults; a leading ``acoustic`` is accepted): the link becomes an acoustic channel,
+    with the delay and loss added to it (``"*: acoustic sl 130dB delay 5ms"``).
 
     ``link`` is ``"all"`` (or ``"*"``), ``"i->j"`` or ``"i<->j"``; ``allowed`` optionally lists
     the links of the graph. Delay and jitter are non-negative and at most :data:`MAX_DELAY_MS`;
@@ -360,6 +365,13 @@ def build_link_spec(
     if jitter > 0 and delay == 0:
         raise InputError("a jitter needs a delay (as in tc netem): set delay > 0")
     words = []
+    if acoustic is not None:
+        if not isinstance(acoustic, str):
+            raise InputError(f"acoustic words must be text, got {type(acoustic).__name__}")
+        sub = acoustic.split()
+        if sub and sub[0].lower() == "acoustic":
+            sub = sub[1:]
+        words.append(" ".join(["acoustic", *sub]))
     if delay > 0:
         words.append(f"delay {_fmt(delay)}ms" + (f" {_fmt(jitter)}ms" if jitter > 0 else ""))
     if loss > 0:
