@@ -155,3 +155,25 @@ def test_fleet_run_refuses_other_machines_without_print(tmp_path):
     r = subprocess.run([sys.executable, "-m", "fleet.cli", "run", str(PAPER), "--hosts", str(f), "--print"],
                        capture_output=True, text=True, timeout=60, cwd=REPO)
     assert r.returncode == 2 and "no host runs agent:2" in r.stderr, r.stderr
+
+
+def test_wire_stamps_are_compatible():
+    """Pose.wall / Pose.plant_wall and Telemetry.link_delays / state_delay were appended with defaults:
+    a payload without them (an older sender) still decodes; a negative or NaN stamp is refused."""
+    import msgspec
+
+    from fleet import wire
+
+    z6 = [0.0] * 6
+    old = msgspec.msgpack.encode(["Pose", 1, 2, 5, 0.05, 5, z6, z6])
+    p = wire.Decoder(wire.Pose).decode(old)
+    assert p is not None and p.wall == 0.0 and p.plant_wall == 0.0
+    new = wire.Pose(src=2, step=5, t=0.05, seq=5, eta=tuple(z6), nu=tuple(z6), wall=1.7e9, plant_wall=1.7e9 - 1e-3)
+    assert wire.Decoder(wire.Pose).decode(wire.encode(new)) == new
+    for bad in (-1.0, float("nan")):
+        d = wire.Decoder(wire.Pose)
+        assert d.decode(msgspec.msgpack.encode(["Pose", 1, 2, 5, 0.05, 5, z6, z6, bad])) is None and d.dropped == 1
+    th = tuple([0.0] * 24)
+    tm = wire.Telemetry(vessel=1, step=1, t=0.0, e=tuple(z6), z=tuple(z6), v_tilde=tuple(z6), theta=th,
+                        vartheta=tuple(z6), tau=tuple(z6), link_delays={2: (1.5, 4.0, 100)}, state_delay=(0.5, 1.0, 100))
+    assert wire.Decoder(wire.Telemetry).decode(wire.encode(tm)) == tm
