@@ -8,7 +8,9 @@ Everything here starts real OS processes (`fleet run`, `fleet sim`, single nodes
   ``start_new_session``), so killing the launcher's group is not enough: the helpers remember every
   descendant they have seen (psutil) and, as a last resort, every process whose command line holds
   the run id (run ids made by :func:`new_run_id` are unique to this test process);
-- waiting is always on a condition with a deadline (:func:`wait_until`), never a fixed sleep.
+- waiting is always on a condition with a deadline (:func:`wait_until`), never a fixed sleep; a
+  deadline for a run is derived from its simulated length (:func:`run_deadline`: start-up plus the
+  simulated seconds at the slowest real-time factor a healthy run may show, MIN_RTF).
 
 Typical use::
 
@@ -42,6 +44,28 @@ FLEET = [PY, "-m", "fleet.cli"]
 TRACE_KEYS = ("t", "eta", "nu", "tau")
 
 _counter = itertools.count(1)
+
+#: the slowest real-time factor a healthy process-level run may show before its test calls it stuck:
+#: lockstep measured 1.4-3.5x real time on 2-core machines of this kind (README), realtime 1x (its
+#: clock slips when starved); 0.1x leaves a factor 10 for a machine slower than those with a core busy
+MIN_RTF = 0.1
+#: start-up of a fleet (router + 6 fresh interpreters loading imports and the numba cache): ~5-10 s
+#: on a quiet machine here; a cold cache on a 6x slower, busy machine is the bound
+START_S = 180.0
+
+
+def run_deadline(sim_s: float) -> float:
+    """Wall seconds a run of ``sim_s`` simulated seconds may take after it is ready (see MIN_RTF)."""
+    return START_S + float(sim_s) / MIN_RTF
+
+
+def sim_seconds(argv: Sequence[str], default: float = 20.0) -> float:
+    """The ``--t-end`` of a command line (the scenario's default, 20 s for the shipped ones, else)."""
+    args = list(map(str, argv))
+    for i, a in enumerate(args[:-1]):
+        if a == "--t-end":
+            return float(args[i + 1])
+    return default
 
 
 def new_run_id(tag: str = "t") -> str:
@@ -249,7 +273,7 @@ class FleetRun:
         return f"argv: {' '.join(self.argv)}\n--- stderr\n{self.stderr()[-3000:]}\n{self.node_logs()}"
 
     # ---- waiting -----------------------------------------------------------------------------
-    def wait_ready(self, timeout: float = 90.0) -> None:
+    def wait_ready(self, timeout: float = START_S) -> None:
         """Until the launcher prints ``fleet ready run=<id> ...``; fails if it exits first."""
         assert self.proc is not None
 
@@ -265,9 +289,12 @@ class FleetRun:
         self.t_ready = time.monotonic()
         self.group.track()
 
-    def wait(self, timeout: float = 120.0) -> int:
-        """Until the launcher exits (tracking its descendants meanwhile); returns its exit code."""
+    def wait(self, timeout: float | None = None) -> int:
+        """Until the launcher exits (tracking its descendants meanwhile); returns its exit code.
+        Default deadline: :func:`run_deadline` of the run's ``--t-end``."""
         assert self.proc is not None
+        if timeout is None:
+            timeout = run_deadline(sim_seconds(self.argv))
         deadline = time.monotonic() + timeout
         while self.proc.poll() is None:
             if time.monotonic() >= deadline:
@@ -302,7 +329,7 @@ def fleet_run(args: Sequence[str], tmp: Path, **kw) -> Iterator[FleetRun]:
         fr.cleanup()
 
 
-def run_to_end(args: Sequence[str], tmp: Path, *, timeout: float = 150.0, **kw) -> tuple[int, FleetRun]:
+def run_to_end(args: Sequence[str], tmp: Path, *, timeout: float | None = None, **kw) -> tuple[int, FleetRun]:
     """Start ``fleet run``, wait for ready and for the end; (exit code, FleetRun) after cleanup."""
     with fleet_run(args, tmp, **kw) as fr:
         fr.wait_ready()

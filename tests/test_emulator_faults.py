@@ -19,9 +19,18 @@ import numpy as np
 import psutil
 import pytest
 
-from helpers_proc import PAPER, fleet_run, load_trace, port_is_free, procs_with, wait_until, zenoh_client
+from helpers_proc import (
+    PAPER,
+    fleet_run,
+    load_trace,
+    port_is_free,
+    procs_with,
+    run_deadline,
+    wait_until,
+    zenoh_client,
+)
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # a hang guard; the waits have derived deadlines
 
 
 class Watch:
@@ -79,7 +88,7 @@ def test_sigkill_agent_mid_run(tmp_path):
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s:
             w = Watch(s, fr.run_id)
-            wait_until(lambda: w.newest_step(1) >= 100, timeout=60, what="sim time 1 s")
+            wait_until(lambda: w.newest_step(1) >= 100, timeout=run_deadline(1.0), what="sim time 1 s")
             victim = fr.node("agent", "--id", "3")
             assert victim.is_running()
             k_kill = w.newest_step(1)
@@ -95,7 +104,7 @@ def test_sigkill_agent_mid_run(tmp_path):
             t_resume = min(t for t, k in w.states(1) if k >= k_kill + 3)
             assert t_gone - t_kill < 1.0, f"token gone after {t_gone - t_kill:.3f} s"
             assert t_resume - t_kill < 1.0, f"barrier resumed after {t_resume - t_kill:.3f} s"
-            rc = fr.wait(timeout=150)
+            rc = fr.wait()
             last3 = max(k for _, k in w.states(3))
             first1 = w.states(1)
         leftover = [p.cmdline() for p in procs_with(fr.run_id)]  # before the fixture's cleanup
@@ -150,7 +159,7 @@ def test_sigint_realtime_mid_run_leaves_nothing(tmp_path):
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s:
             w = Watch(s, fr.run_id)
-            wait_until(lambda: w.newest_step(1) >= 50, timeout=30, what="the realtime run to go")
+            wait_until(lambda: w.newest_step(1) >= 50, timeout=run_deadline(0.5), what="the realtime run to go")
         _assert_clean_exit(fr, signal.SIGINT, budget_s=10.0)
         assert "Traceback" not in fr.stderr(), fr.stderr()
 
@@ -164,7 +173,7 @@ def test_sigint_realtime_forever_stops_cleanly(tmp_path):
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s:
             w = Watch(s, fr.run_id)
-            wait_until(lambda: w.newest_step(1) >= 50, timeout=30, what="the realtime run to go")
+            wait_until(lambda: w.newest_step(1) >= 50, timeout=run_deadline(0.5), what="the realtime run to go")
         _assert_clean_exit(fr, signal.SIGINT, budget_s=10.0)
         assert "Traceback" not in fr.stderr(), fr.stderr()[-1500:]
         assert fr.proc.returncode == 130
@@ -176,5 +185,5 @@ def test_sigterm_lockstep_mid_run_leaves_nothing(tmp_path):
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s:
             w = Watch(s, fr.run_id)
-            wait_until(lambda: w.newest_step(1) >= 50, timeout=30, what="the lockstep run to go")
+            wait_until(lambda: w.newest_step(1) >= 50, timeout=run_deadline(0.5), what="the lockstep run to go")
         _assert_clean_exit(fr, signal.SIGTERM, budget_s=10.0)

@@ -22,6 +22,9 @@ import pytest
 
 from helpers_proc import (
     PAPER,
+    START_S,
+    run_deadline,
+    sim_seconds,
     FleetRun,
     ProcGroup,
     fleet_sim,
@@ -35,7 +38,7 @@ from helpers_proc import (
     wait_until,
 )
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # a hang guard; the waits have derived deadlines
 
 TOL = 1e-9
 BASE = ["--t-end", "3", "--control-rate", "100", "--seed", "7"]
@@ -231,7 +234,7 @@ def test_garbage_is_dropped_and_result_unchanged(runs, tmp_path):
         with zenoh_client(fr.endpoint) as s, Spammer(s, fr.run_id) as sp:
             # the launcher exits non-zero if the router, netem or plant dies; a dead agent shows in
             # dead_agents: so spamming until the launcher exits covers every node
-            rc = fr.wait(timeout=120)
+            rc = fr.wait()
         assert sp.error is None, sp.error
     assert rc == 0, fr.diagnostics()
     assert sp.rounds >= 20, f"only {sp.rounds} garbage rounds were sent during the run"
@@ -257,7 +260,7 @@ def test_garbage_counted_for_plant_and_netem(tmp_path):
     with fleet_run([str(PAPER), *args, "--json"], tmp_path, tag="ls-garb2") as fr:
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s, Spammer(s, fr.run_id, only=("/tau", "/command", "/netem/config")) as sp:
-            rc = fr.wait(timeout=120)
+            rc = fr.wait()
     assert rc == 0, fr.diagnostics()
     assert sp.rounds >= 20
     with np.load(fr.logdir() / "result.npz") as r:
@@ -311,7 +314,7 @@ def test_two_runs_share_one_router(runs, tmp_path):
         router_out = tmp_path / "router.out"
         router = g.start([sys.executable, "-m", "fleet.router", "--listen", ep], log=tmp_path / "router.log",
                          stdout=router_out)
-        wait_until(lambda: "router listening" in router_out.read_text(), timeout=30, what="router")
+        wait_until(lambda: "router listening" in router_out.read_text(), timeout=START_S, what="router")
         plants = {}
         for name, args in (("a", a_args), ("b", b_args)):
             rid = rids[name]
@@ -325,7 +328,7 @@ def test_two_runs_share_one_router(runs, tmp_path):
                                    log=tmp_path / f"{name}-plant.log")
         for name, p in plants.items():
             try:
-                rc = p.wait(timeout=150)
+                rc = p.wait(timeout=run_deadline(sim_seconds(a_args)))
             except Exception:
                 rc = None
             assert rc == 0, f"plant {name}: rc {rc}\n{(tmp_path / f'{name}-plant.log').read_text()[-2000:]}"

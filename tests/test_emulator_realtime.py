@@ -32,7 +32,7 @@ import pytest
 
 from helpers_proc import PAPER, load_trace, run_to_end
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # a hang guard; the waits have derived deadlines
 
 T_END = 20.0
 RATE = 100
@@ -54,7 +54,7 @@ def true_error_norm(scenario_path: Path, trace: dict) -> tuple[np.ndarray, np.nd
 
 def _realtime(scenario: Path, tmp: Path, tag: str) -> dict:
     load0 = os.getloadavg()[0]
-    rc, fr = run_to_end([str(scenario), *ARGS, "--trace", str(tmp / "rt.npz")], tmp, timeout=120, tag=tag)
+    rc, fr = run_to_end([str(scenario), *ARGS, "--trace", str(tmp / "rt.npz")], tmp, tag=tag)
     assert rc == 0, fr.diagnostics()
     tr = load_trace(tmp / "rt.npz")
     t, en = true_error_norm(scenario, tr)

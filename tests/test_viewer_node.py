@@ -24,7 +24,7 @@ from fleet.scenario import load_scenario  # noqa: E402
 from fleet.session import make_config, open_session  # noqa: E402
 from viewer.app import ViewerNode, ingress_downsampling  # noqa: E402
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # a hang guard; the waits have derived deadlines
 
 RUN = "vnode"
 

@@ -16,7 +16,7 @@ import pytest
 import fleetproc as fp
 from browserutil import colourful_fraction
 
-pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(400)]
+pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(900)]  # a hang guard; the waits have derived deadlines
 
 
 def formation_events(fake, after: int = 0) -> list[dict]:
