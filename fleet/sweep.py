@@ -16,10 +16,11 @@ written without one; several --grid options form the cartesian product):
   rate=64kbit,1mbit  -> "rate 64kbit"
   stale=hold,predict,drop -> the agents' stale-neighbour policy (overrides the scenario's [stale]
                         policy for every agent; its timeout stays; in-process engine only)
-  spacing=0.5,1,2,4  -> a scale factor on the formation: every Delta_ij (its x, y, z) and the initial
-                        positions' offsets from their centroid are multiplied by it, so the fleet starts
-                        and is asked to stay that much wider (with acoustic links: that much farther
-                        apart). In-process engine only.
+  spacing=0.5,1,2,4  -> a scale factor on the formation: every Delta_ij (its x, y, z) is multiplied by it
+                        and each vessel's start moves with its slot (eta_i(0) += (factor - 1) h_i, h_i the
+                        centred slot offsets), so the fleet starts that much wider with the same initial
+                        errors, and is asked to stay so (with acoustic links: that much farther apart).
+                        In-process engine only.
 
 `--netem WORDS` adds fixed words to every cell ("distribution normal"). A cell's words become the
 default of every link (replacing a scenario [netem] default); the scenario's per-link overrides are
@@ -252,19 +253,20 @@ def _link_totals(links: dict | None) -> dict | None:
 
 
 def scale_spacing(sc, *, factor: float):
-    """Scenario `sc` with its formation `factor` times wider: Delta_ij[:3] * factor, and the initial
-    positions' offsets from their centroid * factor (attitudes, velocities and the reference unchanged)."""
+    """Scenario `sc` with its formation `factor` times wider: Delta_ij[:3] * factor, and each start
+    moved with its slot, eta_i(0)[:3] += (factor - 1) h_i[:3] (h_i: the centred slot offsets of Delta),
+    so every vessel keeps its initial error from its slot (attitudes, velocities, reference unchanged)."""
     from dataclasses import replace
 
-    import numpy as np
+    from fleet.formation import slot_offsets
 
     if not (math.isfinite(factor) and factor > 0):
         raise SweepError(f"spacing: expected a scale factor > 0, got {factor!r}")
     delta = sc.delta.copy()
     delta[:, :, :3] *= factor
+    h = slot_offsets(delta=sc.delta, adjacency=sc.adjacency)
     eta0 = sc.eta0.copy()
-    c = eta0[:, :3].mean(axis=0)
-    eta0[:, :3] = c + (eta0[:, :3] - c) * factor
+    eta0[:, :3] += (factor - 1.0) * h[:, :3]
     return replace(sc.with_delta(delta), eta0=eta0)
 
 

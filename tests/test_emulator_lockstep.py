@@ -340,3 +340,46 @@ def test_two_runs_share_one_router(runs, tmp_path):
             got = {k: r[k] for k in ("t", "eta", "nu", "tau")}
         d = trace_diff(got, sim)
         assert max(d.values()) <= TOL, (name, d)
+
+
+# ---- a live change to an acoustic channel --------------------------------------------------------------
+
+
+def test_live_set_all_acoustic_equals_the_engine(tmp_path):
+    """`fleet netem set all acoustic ...` during a lockstep run (noise case): applied at a defined step,
+    acknowledged with it; the engine with the same change at that step gives the same trace, bit for bit."""
+    import re
+    import subprocess
+
+    from helpers_proc import FLEET, REPO
+
+    from fleet.engine import simulate
+    from fleet.linkbus import LinkBus
+    from fleet.scenario import configure, load_scenario
+    from fleet.sweep import ScheduledLinks
+    from netem.spec import parse_netem_spec
+
+    from fleet.cli import stale_from_run
+
+    # 12 s simulated (~4 s of wall time): the CLI (a fresh interpreter) has time to connect before step 600
+    args = ["--t-end", "12", "--control-rate", "100", "--seed", "7", "--case", "noise", "--netem", "delay 10ms"]
+    words = ACOUSTIC.split()
+    with fleet_run([str(PAPER), *args, "--json", "--trace", str(tmp_path / "run.npz")], tmp_path, tag="ls-live-ac") as fr:
+        fr.wait_ready()
+        p = subprocess.run(FLEET + ["netem", "set", "--run", fr.run_id, "--connect", fr.endpoint, "--apply-at-step",
+                                    "600", "all", *words], capture_output=True, text=True, timeout=60, cwd=str(REPO),
+                           stdin=subprocess.DEVNULL)
+        rc = fr.wait(timeout=120)
+    assert rc == 0, fr.diagnostics()
+    assert p.returncode == 0, p.stderr
+    m = re.search(r"at step (\d+)", p.stdout)
+    assert m is not None, p.stdout
+    step = int(m.group(1))
+    assert 600 <= step < 1100, step  # at the asked step, or the next one the node processed if it came late
+    run = configure(load_scenario(PAPER), case="noise", t_end=12.0, control_hz=100.0, seed=7)
+    bus = LinkBus(spec=parse_netem_spec("delay 10ms"), n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
+    res = simulate(run, links=ScheduledLinks(bus, [(step * run.h, f"*: {ACOUSTIC}")]), stale=stale_from_run(run),
+                   record_theta=False)
+    diff = trace_diff(tmp_path / "run.npz", {"t": res.t, "eta": res.eta, "nu": res.nu, "tau": res.tau})
+    assert max(diff.values()) == 0.0, diff
+    assert fr.json()["links"]["1->2"]["dropped"] > 0  # the acoustic channel took over

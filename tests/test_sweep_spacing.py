@@ -24,16 +24,19 @@ def test_spacing_axis_parses_and_refuses_units_and_non_positive():
             sweep.parse_grid(bad)
 
 
-def test_scale_spacing_scales_delta_and_the_start_about_the_centroid():
+def test_scale_spacing_scales_delta_and_moves_each_start_with_its_slot():
+    from fleet.formation import slot_offsets
+
     sc = load_scenario(ACOUSTIC)
     wide = sweep.scale_spacing(sc, factor=3.0)
     assert np.array_equal(wide.delta[:, :, :3], sc.delta[:, :, :3] * 3.0)
     assert np.array_equal(wide.delta[:, :, 3:], sc.delta[:, :, 3:])
-    np.testing.assert_allclose(wide.eta0[:, :3].mean(axis=0), sc.eta0[:, :3].mean(axis=0), atol=1e-12)
-    for i in range(sc.n):
-        for j in range(sc.n):
-            assert np.linalg.norm(wide.eta0[i, :3] - wide.eta0[j, :3]) == pytest.approx(
-                3.0 * np.linalg.norm(sc.eta0[i, :3] - sc.eta0[j, :3]), abs=1e-9)
+    h = slot_offsets(delta=sc.delta, adjacency=sc.adjacency)
+    h3 = slot_offsets(delta=wide.delta, adjacency=wide.adjacency)
+    np.testing.assert_allclose(h3[:, :3], 3.0 * h[:, :3], atol=1e-12)
+    # the square's slots (10 m edges, centred), by hand: the start's error from its slot is kept
+    np.testing.assert_allclose(h[:, :2], [[-5, 5], [-5, -5], [5, -5], [5, 5]], atol=1e-12)
+    np.testing.assert_allclose(wide.eta0[:, :3] - h3[:, :3], sc.eta0[:, :3] - h[:, :3], atol=1e-12)
     assert np.array_equal(wide.eta0[:, 3:], sc.eta0[:, 3:]) and np.array_equal(wide.nu0, sc.nu0)
     with pytest.raises(sweep.SweepError):
         sweep.scale_spacing(sc, factor=0.0)
