@@ -131,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     add_run_options(p)
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"))
     p.add_argument("--run", default=None, help="run id (default: run-<pid>)")
-    p.add_argument("--port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--port", type=int, default=None,
+                   help="router port on 127.0.0.1 (default: a free one); with --hosts: on every host (default: run.port)")
     p.add_argument("--forever", action="store_true", help="run until stopped (t_end is the length of the record kept)")
     p.add_argument("--pace", type=pace_value, default=0.0, metavar="X",
                    help="lockstep: at most X times real time (0 = as fast as possible; same result)")
