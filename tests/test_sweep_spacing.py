@@ -61,13 +61,13 @@ def test_spacing_sweep_over_the_acoustic_channel(tmp_path):
     from netem.spec import NetemSpec
 
     out = tmp_path / "sp"
-    argv = [str(ACOUSTIC), "--grid", "spacing=1,60", "--controller", "blc", "--t-end", "4", "--no-progress",
+    argv = [str(ACOUSTIC), "--grid", "spacing=1,60", "--controller", "blc", "--t-end", "8", "--no-progress",
             "--out", str(out)]
     assert sweep.main(argv) == 0
     rows = {r["spacing"]: r for r in map(json.loads, (out / sweep.RESULTS_JSONL).read_text().splitlines())}
     assert set(rows) == {"1", "60"} and all(r["status"] == "ok" for r in rows.values()), rows
     sc = load_scenario(ACOUSTIC)
-    run = configure(sc, controller="blc", t_end=4.0)
+    run = configure(sc, controller="blc", t_end=8.0)
     st = sc.file.stale
     bus = LinkBus(spec=NetemSpec.from_toml_dict({"default": sc.file.netem.default}), n=run.n,
                   adjacency=sc.adjacency, seed=run.seed)
