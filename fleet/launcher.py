@@ -25,7 +25,7 @@ import numpy as np
 
 from fleet.cli import add_run_options, run_spec_from_args
 from fleet.hosts import HostsError, load_hosts, plan_run
-from fleet.nodeutil import pace_value
+from fleet.nodeutil import die_with_parent, pace_value
 from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
 
@@ -38,7 +38,8 @@ class Child:
         self.log_path = logdir / f"{name}.log"
         self.log = open(self.log_path, "wb")
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name.startswith("router") else self.log,
-                                     stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True)
+                                     stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True,
+                                     preexec_fn=die_with_parent())  # a killed launcher leaks nothing
 
     def tail(self, lines: int = 15) -> str:
         try:

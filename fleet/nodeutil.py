@@ -7,6 +7,7 @@ samples to their own loop (never compute in callbacks), and call the core's pure
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import threading
 import time
@@ -16,6 +17,30 @@ import zenoh
 
 from fleet import keys
 from fleet.session import add_zenoh_args
+
+
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(sig: int = signal.SIGTERM):
+    """A ``preexec_fn`` for ``subprocess.Popen``: the child gets ``sig`` when the process that
+    started it dies, also by SIGKILL (Linux ``prctl(PR_SET_PDEATHSIG)``; kept across exec of a
+    non-setuid program, e.g. ``ip netns exec``). A launcher that is killed so cannot leak its nodes.
+    A parent that died before the call is caught by comparing the parent pid. Elsewhere: a no-op."""
+    parent = os.getpid()
+
+    def preexec() -> None:
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        except (OSError, AttributeError):  # not Linux/glibc
+            return
+        if os.getppid() != parent:
+            os.kill(os.getpid(), sig)
+
+    return preexec
 
 
 def pace_value(text: str) -> float:

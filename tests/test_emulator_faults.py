@@ -187,3 +187,24 @@ def test_sigterm_lockstep_mid_run_leaves_nothing(tmp_path):
             w = Watch(s, fr.run_id)
             wait_until(lambda: w.newest_step(1) >= 50, timeout=run_deadline(0.5), what="the lockstep run to go")
         _assert_clean_exit(fr, signal.SIGTERM, budget_s=10.0)
+
+
+def test_sigkill_of_the_launcher_leaks_nothing(tmp_path):
+    """A launcher killed by SIGKILL cannot stop its nodes itself: each node gets SIGTERM from the
+    kernel when the launcher dies (PR_SET_PDEATHSIG) and exits; nothing keeps the port or a core.
+    (Issue 10, finding 2: router, netem, plant and agents ran on with parent 1, forever.)"""
+    args = [str(PAPER), "--mode", "realtime", "--control-rate", "100", "--forever"]
+    with fleet_run(args, tmp_path, tag="kill9") as fr:
+        fr.wait_ready()
+        pids = {p.pid for p in fr.nodes()}
+        assert len(pids) == 7, [p.cmdline() for p in fr.nodes()]
+        t0 = time.monotonic()
+        fr.proc.send_signal(signal.SIGKILL)
+        fr.proc.wait(timeout=30)
+        # each node's own SIGTERM handling is the bound: ~10 ms quiet here; 30 s is a hang guard
+        wait_until(lambda: not [p for p in map(_proc, pids) if p is not None], timeout=30.0,
+                   what="every node to end after its launcher's SIGKILL")
+        dt = time.monotonic() - t0
+        print(f"\nnodes gone {1e3 * dt:.0f} ms after the launcher's SIGKILL")
+        assert procs_with(fr.run_id) == []
+        wait_until(lambda: port_is_free(fr.port), timeout=30.0, what=f"port {fr.port} to be free")

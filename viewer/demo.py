@@ -28,7 +28,7 @@ import threading
 import time
 from pathlib import Path
 
-from fleet.nodeutil import pace_value
+from fleet.nodeutil import die_with_parent, pace_value
 from fleet.session import free_tcp_port, make_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ class FleetChild:
         self.argv = argv
         self.p = subprocess.Popen(
             argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            bufsize=1, start_new_session=True, cwd=str(ROOT),
+            bufsize=1, start_new_session=True, cwd=str(ROOT), preexec_fn=die_with_parent(),
         )
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.err_tail: list[str] = []
