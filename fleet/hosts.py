@@ -82,6 +82,14 @@ class HostsFile:
         """Every host is a network namespace on this machine (so the launcher can start them)."""
         return all(h.netns for h in self.hosts)
 
+    def check_netns(self, *, netns_dir: str = "/run/netns") -> None:
+        """Every host's namespace exists here (``ip netns add`` makes ``/run/netns/NAME``)."""
+        for h in self.hosts:
+            if h.netns and not (Path(netns_dir) / h.netns).exists():
+                raise HostsError(f"{self.source}: hosts.{h.name}.netns: no network namespace {h.netns!r} on this "
+                                 f"machine (`ip netns add {h.netns}`, as root, with {h.address} on an interface "
+                                 f"inside it and its lo up)")
+
     def agents(self) -> dict[int, Host]:
         return {int(nd.split(":")[1]): h for h in self.hosts for nd in h.nodes if nd.startswith("agent:")}
 

@@ -162,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
             if not hosts.local and not args.print_only:
                 raise HostsError(f"{args.hosts}: hosts without netns are other machines: use --print for "
                                  f"the command to run on each")
+            if hosts.local and not args.print_only:
+                hosts.check_netns()
         elif args.print_only:
             raise HostsError("--print needs --hosts FILE")
     except HostsError as exc:

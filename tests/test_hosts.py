@@ -177,3 +177,13 @@ def test_wire_stamps_are_compatible():
     tm = wire.Telemetry(vessel=1, step=1, t=0.0, e=tuple(z6), z=tuple(z6), v_tilde=tuple(z6), theta=th,
                         vartheta=tuple(z6), tau=tuple(z6), link_delays={2: (1.5, 4.0, 100)}, state_delay=(0.5, 1.0, 100))
     assert wire.Decoder(wire.Telemetry).decode(wire.encode(tm)) == tm
+
+
+def test_missing_namespace_is_named(tmp_path):
+    text = "\n".join(ln for ln in GOOD.splitlines())
+    for h in "abc":
+        text = text.replace(f"[hosts.{h}]\n", f'[hosts.{h}]\nnetns = "fleet-none-{h}"\n')
+    h = parse(text)
+    (tmp_path / "fleet-none-a").touch()
+    with pytest.raises(HostsError, match=r"hosts.b.netns: no network namespace 'fleet-none-b'"):
+        h.check_netns(netns_dir=str(tmp_path))
