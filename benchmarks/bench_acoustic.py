@@ -10,7 +10,8 @@ Traffic shape as in ``bench_netem.py``: one message per step, ``deliver`` every 
   ``publish`` per vessel + one ``deliver`` per vessel per step, as the engine and the netem node do:
   the acoustic cost then includes the distance of each link.
 
-Figures are the best of R runs, in microseconds per message (per directed-link message for the bus),
+Figures are the best of R runs, in microseconds of this process's CPU time (time.process_time, so that
+other load on the machine hurts less) per message (per directed-link message for the bus),
 and the ratio to the plain case ("delay 20ms", measured alternately with each case).
 """
 
@@ -40,13 +41,13 @@ def _link(text: str, n: int) -> float:
     link = Link(parse_link_spec(text), seed=1)
     send, deliver = link.send, link.deliver
     dist = (400.0 + 500.0 * np.sin(np.arange(n) * 1e-3) ** 2).tolist()
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k in range(n):
         t = k * STEP
         send(t=t, payload=k, distance_m=dist[k])
         deliver(t=t)
     deliver(t=n * STEP + 10.0)
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def _bus(text: str, steps: int) -> tuple[float, int]:
@@ -57,7 +58,7 @@ def _bus(text: str, steps: int) -> tuple[float, int]:
     base = np.array([[-5.0, 5.0, 5.0], [-5.0, -5.0, 5.0], [5.0, -5.0, 5.0], [5.0, 5.0, 5.0]]) * 60.0
     drift = np.array([1.0, 0.3, 0.0])
     payload = (np.zeros(6), np.zeros(6))
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k in range(steps):
         t = k * STEP
         bus.set_positions(positions=base + drift * t)
@@ -65,7 +66,7 @@ def _bus(text: str, steps: int) -> tuple[float, int]:
             bus.publish(src=j, t=t, payload=payload)
         for i in range(4):
             bus.deliver(dst=i, t=t)
-    return time.perf_counter() - t0, steps * len(bus.links)
+    return time.process_time() - t0, steps * len(bus.links)
 
 
 def main(messages: int = 100_000, repeat: int = 5) -> None:
