@@ -11,6 +11,8 @@ watches the run through the router's unix socket.
 - the project's link model composes with the network: `--netem "delay 40ms"` shifts every measured
   link delay by 40 ms; a kernel netem qdisc on host d's veth (skipped where the kernel has none, the
   reason measured) adds its delay to the links leaving d only;
+- a node on host c joins from a zenoh config file naming the router on host a (refused without
+  --allow-nonlocal);
 - SIGKILL of every process of host d (agents 3 and 4) is the agent-crash case: dead_agents [3, 4],
   the barrier moves on, the others run to the end;
 - a sweep on a Dask scheduler (host a) with workers on hosts c and d, submitted from host b, gives the
@@ -19,6 +21,7 @@ watches the run through the router's unix socket.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import time
@@ -197,6 +200,48 @@ def test_kernel_netem_on_a_veth_composes(hosts, tmp_path):
     for name in from_c:
         assert rep["link_delays_ms"][name]["p50"] >= NETEM_MS, (name, rep["link_delays_ms"][name])
     assert _p50(rep, from_d) - _p50(rep, from_c) >= tc_ms / 2, rep["link_delays_ms"]
+
+
+# ---- a node from a zenoh config file ------------------------------------------------------------------
+
+
+def test_node_joins_from_a_zenoh_config_file(hosts, tmp_path):
+    """`fleet agent --config FILE` on host c, FILE naming the router on host a: its liveliness token reaches
+    our client (on the router's unix socket); without --allow-nonlocal the same command is refused."""
+    import zenoh
+
+    from fleet import keys
+    from helpers_proc import new_run_id, zenoh_client
+
+    rid = new_run_id("ns-cfg")
+    port = 7450
+    cfg = tmp_path / "zenoh-c.json5"
+    cfg.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [f"tcp/{hosts.address['a']}:{port}"]}}))
+    sock = tmp_path / "router.sock"
+    g = ProcGroup(run_ids=[rid])
+    try:
+        out = tmp_path / "router.out"
+        g.start(hosts.exec_argv("a", [PY, "-m", "fleet.router", "--listen", f"tcp/{hosts.address['a']}:{port}",
+                                      "--listen", f"unixsock-stream/{sock}", "--allow-nonlocal", "--run", rid]),
+                log=tmp_path / "router.log", stdout=out)
+        wait_until(lambda: "router listening" in out.read_text(), timeout=60, what="the router on host a")
+        agent = [PY, "-m", "fleet.cli", "agent", "--id", "1", str(PAPER), "--run", rid, "--config", str(cfg)]
+        refused = g.start(hosts.exec_argv("c", agent), log=tmp_path / "refused.log")
+        with zenoh_client(f"unixsock-stream/{sock}") as s:
+            seen = []
+            s.liveliness().declare_subscriber(keys.all_liveliness(run=rid),
+                                              lambda smp: seen.append((smp.kind, str(smp.key_expr))), history=True)
+            # the agent declares its token once its tx and tau publishers match a subscriber: ours
+            s.declare_subscriber(keys.pose_tx(run=rid, vessel=1), lambda smp: None)
+            s.declare_subscriber(keys.control(run=rid, vessel=1), lambda smp: None)
+            g.start(hosts.exec_argv("c", agent + ["--allow-nonlocal"]), log=tmp_path / "agent.log")
+            want = keys.liveliness(run=rid, role="agent", ident=1)
+            wait_until(lambda: (zenoh.SampleKind.PUT, want) in list(seen), timeout=120,
+                       what="agent 1's liveliness token from host c")
+        assert refused.wait(timeout=60) != 0
+        assert "allow_nonlocal" in (tmp_path / "refused.log").read_text()
+    finally:
+        g.cleanup()
 
 
 # ---- a host dies ---------------------------------------------------------------------------------------
