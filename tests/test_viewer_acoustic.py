@@ -52,10 +52,10 @@ def test_range_circles():
 
 def test_acoustic_health_is_the_channel_at_the_true_range():
     spec = parse_link_spec(BUDGET).acoustic
-    snr, p = acoustic_health(spec, (0.0, 0.0, 5.0), (522.0, 696.0, 5.0))  # 870 m apart
+    snr, p = acoustic_health(spec=spec, p_src=(0.0, 0.0, 5.0), p_dst=(522.0, 696.0, 5.0))  # 870 m apart
     assert p == pytest.approx(1.0 - _per(870.0), rel=1e-9)
     assert snr == pytest.approx(120.0 - 15 * math.log10(870.0) - 60.0 - 0.87 * 6.104769, abs=1e-4)
-    assert acoustic_health(spec, (0.0, 0.0, 0.0), (np.nan, 0.0, 0.0)) == (None, None)
+    assert acoustic_health(spec=spec, p_src=(0.0, 0.0, 0.0), p_dst=(np.nan, 0.0, 0.0)) == (None, None)
 
 
 def test_links_panel_acoustic_words():
@@ -92,3 +92,33 @@ def test_node_colours_acoustic_edges_by_range_and_knows_ranges():
     assert node.link_acoustic_words("2->3") == "sl 120dB nl 60dB range 950m modulation fsk"  # canonical order
     assert node.link_acoustic_words("1->2") is None
     assert node.frame().ranges == [None, 950.0, 950.0, 950.0]
+
+
+def test_scene_draws_acoustic_colours_and_range_rings():
+    """On a real viser server (127.0.0.1, no browser): acoustic half-links take the delivery colour;
+    the range rings appear only when asked for and when a vessel has a range."""
+    import viser
+
+    from fleet.session import free_tcp_port
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_tcp_port(), verbose=False)
+    try:
+        sc = S.FleetScene(server, 3, [(1, 2), (2, 3)])
+        eta = np.zeros((3, 6))
+        eta[:, 0] = [0.0, 10.0, 20.0]
+        links = {(1, 2): S.LinkHealth(1.0, 5.0, p_deliver=0.0), (2, 1): S.LinkHealth(1.0, 5.0, p_deliver=1.0),
+                 (2, 3): S.LinkHealth(1.0, 5.0), (3, 2): S.LinkHealth(1.0, 5.0, p_deliver=0.5)}
+        frame = S.SceneFrame(t=0.0, eta=eta, status=["ok"] * 3, offsets=np.zeros((3, 6)), links=links,
+                             ranges=[100.0, None, 50.0])
+        sc.update(frame)
+        cols = [tuple(c[0]) for c in np.asarray(sc.links.colors)]
+        # halves in edge order: 1->2, 2->1, 2->3, 3->2
+        assert cols == [S.delivery_colour(0.0), S.delivery_colour(1.0), S.link_colour(1.0, 5.0), S.delivery_colour(0.5)]
+        assert not sc.range_rings.visible  # off by default
+        sc.show_range = True
+        sc.update(frame)
+        assert sc.range_rings.visible and len(sc.range_rings.points) == 2 * 48  # vessels 1 and 3
+        sc.update(S.SceneFrame(t=0.1, eta=eta, status=["ok"] * 3, offsets=np.zeros((3, 6)), links=links))
+        assert not sc.range_rings.visible  # no acoustic link any more: no rings
+    finally:
+        server.stop()

@@ -51,7 +51,7 @@ MAX_SIGMA = 10.0
 MAX_AMPLITUDE = 1e5
 
 
-def acoustic_health(spec, p_src, p_dst) -> tuple[float | None, float | None]:
+def acoustic_health(*, spec, p_src, p_dst) -> tuple[float | None, float | None]:
     """(SNR dB, delivery probability) of an acoustic link between two TRUE positions (m); (None, None)
     while a position is unknown."""
     from netem.acoustic import link_budget
@@ -663,7 +663,7 @@ class ViewerNode:
                 st = w.last
                 snr = p_ok = None
                 if ls is not None and ls.acoustic is not None and a <= self.n and b <= self.n:
-                    snr, p_ok = acoustic_health(ls.acoustic, eta[a - 1, :3], eta[b - 1, :3])
+                    snr, p_ok = acoustic_health(spec=ls.acoustic, p_src=eta[a - 1, :3], p_dst=eta[b - 1, :3])
                 out[(a, b)] = LinkHealth(
                     delivered_ratio=w.ratio(), delay_ms=None if st is None else st.delay_mean_ms, cut=cut,
                     p_deliver=p_ok, snr_db=snr,
