@@ -14,6 +14,14 @@ Acoustic links (`acoustic ...` in a spec) need the TRUE positions of the vessels
 and each acoustic link gets the sender-receiver distance at the send time. Until the first call
 the positions are the ones given to the constructor (the scenario's eta0), or none: publishing on an
 acoustic link without positions raises ValueError.
+
+Shared medium (`acoustic ... medium shared`): the bus keeps, per receiver, the reception intervals of
+the shared-medium packets heading to it (first bit to last bit, decoded or not, within range); a new
+one that overlaps a reception from ANOTHER sender collides, and both packets are lost (revoked from
+their links: counted as dropped, never delivered). No capture effect, no carrier sensing, no
+half-duplex: a pure collision channel (ALOHA-like). The outcome does not depend on the order in which
+the senders of one sample publish (a collision removes both), and a packet can only collide with
+one sent before it is due, so the engine and the netem node (both drive this bus) agree exactly.
 """
 
 from __future__ import annotations
@@ -80,6 +88,10 @@ class LinkBus:
         #: receivers of each sender
         self.targets = [[i for i in range(n) if j in self.sources[i]] for j in range(n)]
         self.links: dict[tuple[int, int], Link] = {}
+        #: shared-medium receptions per receiver: [first bit, last bit, src, ticket or None]
+        self._rx: list[list[tuple[float, float, int, int | None]]] = [[] for _ in range(n)]
+        #: shared-medium collisions per receiver (0-based), each counted once per packet lost to it
+        self.collisions = [0] * n
         for i in range(n):
             for j in self.sources[i]:
                 self.links[(j, i)] = Link(
@@ -113,8 +125,27 @@ class LinkBus:
             lk = self.links[(src, i)]
             if lk.is_acoustic:
                 lk.send(t=t, payload=payload, size_bytes=size_bytes, distance_m=self.distance(src=src, dst=i))
+                rx = lk.take_receptions()
+                if rx:
+                    self._collide(src=src, dst=i, t=t, receptions=rx)
             else:
                 lk.send(t=t, payload=payload, size_bytes=size_bytes)
+
+    def _collide(self, *, src: int, dst: int, t: float, receptions) -> None:
+        """Shared medium: new receptions at `dst` against those of other senders (module docstring)."""
+        log = self._rx[dst]
+        if log:  # a reception that ended by t cannot overlap one that starts at or after t
+            log[:] = [e for e in log if e[1] > t]
+        for start, end, ticket in receptions:
+            hit = False
+            for k, (s0, e0, other, tk) in enumerate(log):
+                if other != src and s0 < end and start < e0:
+                    hit = True
+                    if tk is not None and self.links[(other, dst)].revoke(tk):
+                        self.collisions[dst] += 1
+            if hit and ticket is not None and self.links[(src, dst)].revoke(ticket):
+                self.collisions[dst] += 1
+            log.append((start, end, src, ticket))
 
     def deliver(self, *, dst: int, t: float) -> list[Delivered]:
         """Everything that reached `dst` by time t (s), by sender index then arrival order."""

@@ -48,6 +48,10 @@ the transmitter is free, occupies it ``bits / bitrate`` seconds (lost or not: th
 anyway), is lost if ``u < PER(d)`` (PER = 1 beyond ``range``) or if the tc loss says so, and
 arrives at ``end of transmission + d / c + tc delay`` (``fifo`` keeps order as above). So in
 lockstep with no tc delay the delay is exactly ``queueing + bits / bitrate + d / c``.
+With ``medium shared`` the link also logs each transmission's reception interval at its receiver
+(``take_receptions``: first bit ``start + d/c``, last bit ``end + d/c``, within range only, decoded or
+not) so that the owner (``fleet.linkbus.LinkBus``) can find collisions between links into the same
+receiver and ``revoke`` the copies that collided.
 
 ``deliver(t)`` pops every message with arrival time ``<= t`` in arrival order, ties broken by send
 order (and the original before its duplicate).
@@ -217,6 +221,8 @@ class Link:
         "_ac_args",
         "_tx",
         "_last_per",
+        "_revoked",
+        "_rx_log",
     )
 
     def __init__(self, spec: LinkSpec, *, seed: int, stats_window: int = STATS_WINDOW) -> None:
@@ -240,6 +246,8 @@ class Link:
         self._changed_at: float | None = None
         self._tx: deque[float] = deque()
         self._last_per: float | None = None
+        self._revoked: set[int] = set()
+        self._rx_log: list[tuple[float, float, int | None]] = []
         self._apply(spec)
 
     # ---------------------------------------------------------------- configuration
@@ -432,16 +440,39 @@ class Link:
         start = tx[-1] if tx else t
         end = start + ac.serialization_s
         tx.append(end)  # the modem transmits whether or not the receiver will decode it
+        shared = ac.medium == "shared" and distance_m <= ac.range_m  # within range it also interferes
+        prop = distance_m / ac.sound_speed_m_s
         if u < per or tc_lost:
             self._dropped += 1
+            if shared:
+                self._rx_log.append((start + prop, end + prop, None))
             return
-        arrival = end + distance_m / ac.sound_speed_m_s + d
+        arrival = end + prop + d
         if self._fifo and arrival < self._tail:
             arrival = self._tail
         if arrival > self._tail:
             self._tail = arrival
         self._counter += 1
         heapq.heappush(self._heap, (arrival, self._counter, seq, t, payload, dup))
+        if shared:
+            self._rx_log.append((start + prop, end + prop, self._counter))
+
+    def take_receptions(self) -> list[tuple[float, float, int | None]]:
+        """Shared-medium acoustic links: the receptions of the copies sent since the last call, as
+        ``(first bit, last bit, ticket)`` at the receiver (s; the tc delay not included); ``ticket``
+        is for :meth:`revoke`, None for a copy already lost (it still occupies the medium)."""
+        out, self._rx_log = self._rx_log, []
+        return out
+
+    def revoke(self, ticket: int) -> bool:
+        """A scheduled copy is lost after all (a collision at the receiver): it is dropped, never delivered.
+
+        Returns False if the ticket is not in flight (delivered already, or revoked)."""
+        if ticket in self._revoked or not any(e[1] == ticket for e in self._heap):
+            return False
+        self._revoked.add(ticket)
+        self._dropped += 1
+        return True
 
     def _schedule(self, t: float, d: float, size_bytes: int, seq: int, payload: object, dup: bool) -> None:
         if self._reorder_on and self._reorder.immediate():
@@ -476,8 +507,12 @@ class Link:
         window = self._window.append
         max_seq = self._max_seq
         reordered = 0
+        revoked = self._revoked
         while heap and heap[0][0] <= t:
-            arrival, _, seq, t_sent, payload, dup = pop(heap)
+            arrival, ticket, seq, t_sent, payload, dup = pop(heap)
+            if revoked and ticket in revoked:
+                revoked.discard(ticket)
+                continue
             out.append(Delivery(payload, t_sent, arrival, dup))
             window(arrival - t_sent)
             if seq < max_seq:
@@ -491,12 +526,15 @@ class Link:
 
     def next_arrival(self) -> float | None:
         """The earliest scheduled arrival time (s) of a message in flight, None if none."""
-        return self._heap[0][0] if self._heap else None
+        heap, revoked = self._heap, self._revoked
+        while revoked and heap and heap[0][1] in revoked:
+            revoked.discard(heapq.heappop(heap)[1])
+        return heap[0][0] if heap else None
 
     @property
     def in_flight(self) -> int:
         """Number of copies scheduled but not yet delivered."""
-        return len(self._heap)
+        return len(self._heap) - len(self._revoked)
 
     # ---------------------------------------------------------------- statistics
 

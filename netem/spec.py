@@ -15,7 +15,7 @@ A *link spec* describes the impairment of one directed link ``i->j`` in the word
     cut         (project extension: the link drops everything until the word is removed)
     clear       (alone, or the empty text: an ideal link)
     acoustic [c SPEED] [freq FREQ] [sl DB] [nl DB] [spread K] [bitrate RATE] [bits N] [range DIST]
-             [modulation {bpsk | fsk}] [queue N]
+             [modulation {bpsk | fsk}] [queue N] [medium {private | shared}]
                 (project extension: the underwater acoustic channel, see ``netem.acoustic``;
                  composes with delay, distribution, loss, duplicate, fifo, cut; not with rate, reorder)
 
@@ -44,7 +44,9 @@ level, ``dB`` re 1 uPa at 1 m [170dB]; ``nl`` noise level in the band, ``dB`` re
 ``spread`` spreading exponent, a bare number in [0, 4] [1.5]; ``bitrate`` the modem's rate, a tc
 rate [9600bit]; ``bits`` the acoustic packet's length, an integer >= 1 [256]; ``range`` beyond which
 nothing arrives, ``m``/``km`` [2km]; ``modulation`` ``bpsk`` or ``fsk`` [bpsk]; ``queue`` messages
-that may wait behind the one being transmitted, an integer >= 0 [1] (more are dropped).
+that may wait behind the one being transmitted, an integer >= 0 [1] (more are dropped); ``medium``
+``private`` (each link its own channel) or ``shared`` (packets overlapping at one receiver from two
+shared-medium links collide: both are lost) [private].
 
 Internally every quantity is in SI units and probabilities are fractions: times in seconds,
 rates in bit/s, percentages as probabilities in [0, 1].
@@ -341,6 +343,10 @@ class AcousticSpec:
     queue: int = 1
     """Messages that may wait behind the one in transmission, >= 0; a message finding the queue full
     is dropped (``queue 1``)."""
+    medium: str = "private"
+    """``private``: the link is its own channel; ``shared``: a packet whose reception at the receiver
+    overlaps another shared-medium link's packet (from another sender, within range) collides, and
+    both are lost (``medium shared``)."""
 
     def __post_init__(self) -> None:
         for name, lo, strict in (("sound_speed_m_s", 0.0, True), ("freq_hz", 0.0, True), ("bitrate_bit_s", 0.0, True),
@@ -360,6 +366,8 @@ class AcousticSpec:
                 raise SpecError(f"acoustic {name}: expected an integer >= {lo}, got {v!r}")
         if self.modulation not in _MODULATIONS:
             raise SpecError(f"acoustic modulation: expected one of {', '.join(_MODULATIONS)}, got {self.modulation!r}")
+        if self.medium not in _MEDIA:
+            raise SpecError(f"acoustic medium: expected one of {', '.join(_MEDIA)}, got {self.medium!r}")
 
     @property
     def serialization_s(self) -> float:
@@ -368,6 +376,7 @@ class AcousticSpec:
 
 
 _MODULATIONS = ("bpsk", "fsk")
+_MEDIA = ("private", "shared")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -477,7 +486,7 @@ _KEYWORDS = (
     "delay", "latency", "distribution", "loss", "drop", "duplicate", "reorder", "gap", "rate", "fifo", "cut", "clear",
     "acoustic",
 )
-_ACOUSTIC_WORDS = ("c", "freq", "sl", "nl", "spread", "bitrate", "bits", "range", "modulation", "queue")
+_ACOUSTIC_WORDS = ("c", "freq", "sl", "nl", "spread", "bitrate", "bits", "range", "modulation", "queue", "medium")
 _UNSUPPORTED = {
     "limit": "a queue limit is not modelled (queues are unbounded)",
     "corrupt": "corruption is not modelled (messages are delivered or lost)",
@@ -727,7 +736,7 @@ def _parse_acoustic(w: _Words, word: str, pos: int) -> AcousticSpec:
         seen[key] = spos
         arg, apos = w.need({"c": "speed", "freq": "frequency", "sl": "level", "nl": "level", "spread": "exponent",
                             "bitrate": "rate", "bits": "bit count", "range": "distance", "modulation": "modulation",
-                            "queue": "queue length"}[key], sub, spos)
+                            "queue": "queue length", "medium": "medium"}[key], sub, spos)
         if key == "c":
             m = _SPEED_RE.match(arg)
             if m is None:
@@ -764,6 +773,10 @@ def _parse_acoustic(w: _Words, word: str, pos: int) -> AcousticSpec:
             if arg.lower() not in _MODULATIONS:
                 raise _bad("modulation", arg, apos, f"expected one of {', '.join(_MODULATIONS)}")
             kw["modulation"] = arg.lower()
+        elif key == "medium":
+            if arg.lower() not in _MEDIA:
+                raise _bad("medium", arg, apos, f"expected one of {', '.join(_MEDIA)}")
+            kw["medium"] = arg.lower()
         else:  # queue
             kw["queue"] = _int(arg, apos, "queue length", minimum=0)
     try:
@@ -799,6 +812,8 @@ def _format_acoustic(a: AcousticSpec) -> list[str]:
         out += ["modulation", a.modulation]
     if a.queue != d.queue:
         out += ["queue", str(a.queue)]
+    if a.medium != d.medium:
+        out += ["medium", a.medium]
     return out
 
 

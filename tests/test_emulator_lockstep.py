@@ -46,12 +46,15 @@ NETEM = "delay 30ms 10ms loss 10%"
 # ~5-15 m apart: SNR 25 -> 10 dB, non-coherent FSK: the loss grows with range; 26.7 ms per packet
 # against 10 ms between poses: the modem's queue fills and drops too; + a tc jitter and loss
 ACOUSTIC = "acoustic sl 88dB nl 60dB modulation fsk delay 2ms 1ms loss 2%"
+# the same on a shared medium: packets overlapping at a receiver (vessels 2 and 3 hear two) collide
+ACOUSTIC_SHARED = "acoustic sl 88dB nl 60dB modulation fsk medium shared delay 2ms 1ms loss 2%"
 CASES = {
     "nominal": ["--case", "nominal"],
     "disturbance": ["--case", "disturbance"],
     "noise": ["--case", "noise"],
     "netem": ["--case", "nominal", "--netem", NETEM],
     "acoustic": ["--case", "noise", "--netem", ACOUSTIC],
+    "acoustic-shared": ["--case", "noise", "--netem", ACOUSTIC_SHARED],
 }
 
 
@@ -96,6 +99,12 @@ def test_lockstep_equals_engine(runs, name):
         assert all(0 < s["delivered"] < 0.45 * 300 for s in st.values()), st
         # bits / bitrate (26.7 ms) + queueing + d / c (~3-10 ms) + the tc delay (2 ms +- 1 ms)
         assert all(28.0 <= s["mean_delay_ms"] <= 60.0 for s in st.values()), st
+    elif name == "acoustic-shared":
+        assert max(diff.values()) == 0.0, diff
+        st = report["links"]
+        # 1 and 4 hear one neighbour each: nothing collides there; 2 and 3 hear two: collisions
+        for into_end, into_middle in (("2->1", "1->2"), ("3->4", "4->3")):
+            assert st[into_end]["delivered"] > 1.3 * st[into_middle]["delivered"], st
     else:
         assert all(s["dropped"] == 0 and s["delivered"] == 300 for s in report["links"].values())
 

@@ -283,3 +283,75 @@ def test_acoustic_words_defaults_and_units() -> None:
     assert (b.sound_speed_m_s, b.freq_hz, b.noise_level_db, b.bitrate_bit_s, b.range_m, b.modulation, b.queue) == (
         1480.0, 9500.0, -3.0, 9600.0, 750.0, "fsk", 0)
     assert str(parse_link_spec("loss 1% acoustic range 1.5km")) == "acoustic range 1.5km loss random 1%"
+
+
+# ------------------------------------------------------------------------------------ shared medium
+
+
+def _line_bus(spec: str, xs=(0.0, 100.0, 200.0)) -> LinkBus:
+    """Vessels 0 - 1 - 2 on a line (path graph), 100 m apart by default."""
+    adj = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+    return LinkBus(spec=parse_netem_spec(spec), n=3, adjacency=adj, seed=1,
+                   positions=np.array([[x, 0.0, 0.0] for x in xs]))
+
+
+def _check_invariant(bus: LinkBus) -> None:
+    for lk in bus.links.values():
+        st = lk.stats
+        assert st.sent + st.duplicated == st.delivered + st.dropped + lk.in_flight
+
+
+@pytest.mark.parametrize("order", [(0, 2), (2, 0)])
+def test_shared_medium_overlapping_receptions_collide(order):
+    bus = _line_bus("acoustic medium shared")
+    for src in order:  # 0 and 2 transmit at once: both packets reach 1 over [67 ms, 93 ms]
+        bus.publish(src=src, t=0.0, payload=src)
+    assert bus.deliver(dst=1, t=10.0) == []
+    assert bus.collisions == [0, 2, 0]
+    assert bus.deliver(dst=0, t=10.0) == []  # vessel 1 sent nothing
+    _check_invariant(bus)
+    # 1 ms apart, the receptions (26.7 ms long) still overlap; 30 ms apart they do not
+    bus.publish(src=0, t=20.0, payload="a")
+    bus.publish(src=2, t=20.001, payload="b")
+    bus.publish(src=0, t=40.0, payload="c")
+    bus.publish(src=2, t=40.03, payload="d")
+    assert [d.payload for d in bus.deliver(dst=1, t=50.0)] == ["c", "d"]
+    assert bus.collisions == [0, 4, 0]
+    _check_invariant(bus)
+
+
+def test_shared_medium_edges_and_what_does_not_collide():
+    ser = 256 / 9600
+    # back to back: b's first bit arrives exactly when a's last bit does (equal ranges): no overlap
+    bus = _line_bus("acoustic medium shared")
+    bus.publish(src=0, t=0.0, payload="a")
+    bus.publish(src=2, t=ser, payload="b")
+    assert [d.payload for d in bus.deliver(dst=1, t=10.0)] == ["a", "b"]
+    # one sender's packets to one receiver queue, they never collide; 1's broadcast to 0 and 2 is fine
+    bus = _line_bus("acoustic medium shared queue 5")
+    for k in range(3):
+        bus.publish(src=0, t=0.0, payload=k)
+    bus.publish(src=1, t=0.0, payload="x")
+    assert [d.payload for d in bus.deliver(dst=1, t=10.0)] == [0, 1, 2]
+    assert [d.payload for d in bus.deliver(dst=0, t=10.0)] == ["x"] == [d.payload for d in bus.deliver(dst=2, t=10.0)]
+    assert bus.collisions == [0, 0, 0]
+    # private medium (the default): simultaneous packets both arrive
+    bus = _line_bus("acoustic")
+    bus.publish(src=0, t=0.0, payload=0)
+    bus.publish(src=2, t=0.0, payload=2)
+    assert sorted(d.payload for d in bus.deliver(dst=1, t=10.0)) == [0, 2]
+    # a sender beyond the range neither arrives nor interferes
+    bus = _line_bus("acoustic medium shared range 500m", xs=(0.0, 100.0, 700.0))
+    bus.publish(src=0, t=0.0, payload=0)
+    bus.publish(src=2, t=0.0, payload=2)
+    assert [d.payload for d in bus.deliver(dst=1, t=10.0)] == [0]
+    assert bus.collisions == [0, 0, 0]
+    _check_invariant(bus)
+
+
+def test_shared_medium_words():
+    assert parse_link_spec("acoustic medium shared").acoustic.medium == "shared"
+    assert str(parse_link_spec("acoustic medium private")) == "acoustic"
+    with pytest.raises(SpecError) as ei:
+        parse_link_spec("acoustic medium air")
+    assert ei.value.word == "air" and ei.value.position == 3

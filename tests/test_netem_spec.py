@@ -187,6 +187,7 @@ _acoustic = st.builds(
     range_m=st.floats(min_value=1e-3, max_value=1e8, allow_subnormal=False),
     modulation=st.sampled_from(["bpsk", "fsk"]),
     queue=st.integers(0, 1000),
+    medium=st.sampled_from(["private", "shared"]),
 )
 
 
