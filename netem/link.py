@@ -95,7 +95,6 @@ from .models import (
     RateLimiter,
     Reorderer,
 )
-from .acoustic import MODULATION_CODE, packet_error_rate, thorp_db_per_km
 from .spec import GilbertElliottLoss, LinkSpec, RandomLoss, StateLoss
 
 __all__ = ["Delivery", "LinkStats", "Link", "link_seed", "STATS_WINDOW"]
@@ -223,6 +222,7 @@ class Link:
         "_last_per",
         "_revoked",
         "_rx_log",
+        "_per_fn",
     )
 
     def __init__(self, spec: LinkSpec, *, seed: int, stats_window: int = STATS_WINDOW) -> None:
@@ -309,6 +309,10 @@ class Link:
         ac = spec.acoustic
         self._acoustic = ac
         if ac is not None:
+            # imported here: numba loads only for links that are acoustic (the CLI and viewer parse specs)
+            from .acoustic import MODULATION_CODE, packet_error_rate, thorp_db_per_km
+
+            self._per_fn = packet_error_rate
             self._ac_args = (
                 ac.spread, thorp_db_per_km(ac.freq_hz * 1e-3), ac.source_level_db, ac.noise_level_db, ac.bits,
                 MODULATION_CODE[ac.modulation], ac.range_m,
@@ -412,7 +416,7 @@ class Link:
             d = self._delay.draw()
         lost = self._loss_fn
         tc_lost = lost is not None and lost()
-        per = packet_error_rate(distance_m, *self._ac_args)
+        per = self._per_fn(distance_m, *self._ac_args)
         self._last_per = per
         self._acoustic_copy(t, d, per, distance_m, tc_lost, seq, payload, False)
         if dup:
