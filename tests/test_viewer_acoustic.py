@@ -122,3 +122,34 @@ def test_scene_draws_acoustic_colours_and_range_rings():
         assert not sc.range_rings.visible  # no acoustic link any more: no rings
     finally:
         server.stop()
+
+
+def test_gui_links_panel_shows_the_acoustic_words_and_snr():
+    """The GUI on a real viser server (no browser): the Links panel's Acoustic box and words follow the
+    fleet's spec; the link table shows each acoustic link's SNR and delivery probability."""
+    import viser
+
+    from fleet.session import free_tcp_port
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_tcp_port(), verbose=False)
+    try:
+        node = ViewerNode(None, run=RUN, scenario=load_scenario(ROOT / "scenarios" / "acoustic.toml"), clock=lambda: 1.0)
+        links = {f"{a}->{b}": wire.LinkStat(sent=10, delivered=5) for a, b in ((1, 2), (2, 1), (2, 3), (3, 2), (3, 4), (4, 3))}
+        node.on_message(keys.link_stats(run=RUN), wire.encode(wire.LinkStatsMsg(
+            step=1, t=0.01, links=links, spec=f"*: {BUDGET}; 1->2: delay 10ms")))
+        for i in range(1, 5):  # 870 m apart along x
+            node.on_message(keys.plant_state(run=RUN, vessel=i), _state(i, (870.0 * i, 0.0, 0.0, 0.0, 0.0, 0.0)))
+        node.attach(server)
+        node._ensure_views()
+        g = node.gui
+        assert g.acoustic.value is True and g.acoustic_words.value == "sl 120dB nl 60dB modulation fsk"  # "all"
+        g.link.value = "1->2"
+        g._fill_link_fields()
+        assert g.acoustic.value is False and g.acoustic_words.value == ""
+        table = g._link_table()
+        snr = 120.0 - 15 * math.log10(870.0) - 60.0 - 0.87 * 6.104769
+        rows = {r.split("|")[1].strip(): r for r in table.splitlines() if r.startswith("| ") and "->" in r}
+        assert rows["2->3"].endswith(f"| SNR {snr:.1f} dB, p {100 * (1 - _per(870.0)):.0f}% |"), table
+        assert rows["1->2"].endswith("|  |"), table  # a plain link: no SNR
+    finally:
+        server.stop()
