@@ -17,6 +17,8 @@ import json
 import sys
 from pathlib import Path
 
+from fleet.options import positive_seconds, rate_hz, seed_value
+
 
 def add_run_options(p: argparse.ArgumentParser) -> None:
     """The options shared by `fleet sim` and `fleet run` (same names, same meaning)."""
@@ -24,9 +26,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", default="blc", choices=("blc", "lc", "lsmc"))
     p.add_argument("--case", default="nominal", choices=("nominal", "disturbance", "noise"))
     p.add_argument("--reference", default=None, choices=("shared", "slots"), help="default: the scenario's")
-    p.add_argument("--t-end", type=float, default=None, help="simulated seconds (default: the scenario's)")
-    p.add_argument("--control-rate", type=float, default=None, help="control rate, Hz (default: the scenario's)")
-    p.add_argument("--seed", type=int, default=None, help="default: the scenario's")
+    p.add_argument("--t-end", type=positive_seconds, default=None, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--control-rate", type=rate_hz, default=None,
+                   help="control rate, Hz, a divisor of the scenario's plant rate (default: the scenario's)")
+    p.add_argument("--seed", type=seed_value, default=None, help="0..2**63-1 (default: the scenario's)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")
     p.add_argument("--trace", default=None, metavar="FILE.npz", help="write t, eta, nu, tau at the control instants")
     p.add_argument("--netem", default=None, metavar="SPEC",
@@ -90,7 +93,15 @@ def cmd_sim(argv: list[str]) -> int:
         links = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
     if spec is not None or st.policy != "hold" or st.per_agent:
         stale = stale_from_run(run)
-    res = simulate(run, links=links, stale=stale)
+    try:
+        res = simulate(run, links=links, stale=stale)
+    except BaseException as exc:  # Ctrl-C: no partial metrics passed off as a result
+        from fleet.sweep import _is_interrupt
+
+        if _is_interrupt(exc):
+            print("fleet sim: interrupted (no metrics)", file=sys.stderr)
+            return 130
+        raise
     m = metrics_of(res, run)
     if args.trace:
         write_trace(args.trace, t=res.t, eta=res.eta, nu=res.nu, tau=res.tau)

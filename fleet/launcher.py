@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -26,6 +27,7 @@ import numpy as np
 from fleet.cli import add_run_options, run_spec_from_args
 from fleet.hosts import HostsError, load_hosts, plan_run
 from fleet.nodeutil import die_with_parent, pace_value
+from fleet.options import port_value, positive_seconds, rate_hz, run_id
 from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
 
@@ -131,19 +133,22 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet run", description="Run the fleet as separate processes over Zenoh.")
     add_run_options(p)
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"))
-    p.add_argument("--run", default=None, help="run id (default: run-<pid>)")
-    p.add_argument("--port", type=int, default=None,
+    p.add_argument("--run", type=run_id, default=None, help="run id, [A-Za-z0-9_-]+ (default: run-<pid>)")
+    p.add_argument("--port", type=port_value, default=None,
                    help="router port on 127.0.0.1 (default: a free one); with --hosts: on every host (default: run.port)")
     p.add_argument("--forever", action="store_true", help="run until stopped (t_end is the length of the record kept)")
     p.add_argument("--pace", type=pace_value, default=0.0, metavar="X",
                    help="lockstep: at most X times real time (0 = as fast as possible; same result)")
-    p.add_argument("--telemetry-hz", type=float, default=20.0)
+    p.add_argument("--telemetry-hz", type=rate_hz, default=20.0)
     p.add_argument("--hosts", default=None, metavar="FILE",
                    help="TOML: which nodes run on which host (fleet/hosts.py); hosts that are network namespaces "
                         "are started here with `ip netns exec` (as root), others need --print")
     p.add_argument("--print", action="store_true", dest="print_only",
                    help="with --hosts: print the command to run on each host and exit")
-    p.add_argument("--start-timeout", type=float, default=120.0)
+    p.add_argument("--start-timeout", type=positive_seconds, default=120.0)
+    p.add_argument("--keep-logs", action="store_true",
+                   help="keep the node-log folder (fleet-<run>-* in the temp directory) after a successful run "
+                        "(a failed run always keeps it)")
     args = p.parse_args(argv)
     try:
         run = run_spec_from_args(args)
@@ -188,6 +193,27 @@ def main(argv: list[str] | None = None) -> int:
                        port=port).text())
         return 0
     logdir = Path(tempfile.mkdtemp(prefix=f"fleet-{rid}-"))
+    code = 1
+    try:
+        code = _launch(args, run, rid, hosts, port, endpoint, py, common, logdir)
+        return code
+    finally:
+        _tidy_logs(logdir, code, keep=args.keep_logs)
+
+
+def _tidy_logs(logdir: Path, code: int, *, keep: bool) -> None:
+    """The node-log folder: removed after a successful run (exit 0) or a clean stop (130) unless
+    --keep-logs; kept, with its path printed, when the run failed."""
+    if code in (0, 130) and not keep:
+        shutil.rmtree(logdir, ignore_errors=True)
+    elif code in (0, 130):
+        print(f"fleet run: node logs and result.npz in {logdir}", file=sys.stderr)
+    else:
+        print(f"fleet run: node logs kept in {logdir}", file=sys.stderr)
+
+
+def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], common: list[str], logdir: Path) -> int:
+    """Start the router(s) and nodes, supervise them to the end, report; the exit code."""
     result = logdir / "result.npz"
     if hosts is not None:
         plan = plan_run(hosts, n=run.n, run_id=rid, node_args=common, prog=py, result=str(result),
@@ -286,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
                 with np.load(result) as r:
                     write_trace(args.trace, t=r["t"], eta=r["eta"], nu=r["nu"], tau=r["tau"])
             summary = (f"{run.scenario.file.name}: {args.mode} {run.controller}/{run.case}: "
-                       f"{'DIVERGED' if report['diverged'] else 'ok'}, rms |e| {report['rms_consensus_error']}, "
+                       f"{run_status(report, interrupted=stop.is_set())}, rms |e| {report['rms_consensus_error']}, "
                        f"{report['sim_s']:.1f} s simulated in {report['wall_s']:.2f} s, {report['processes']} processes")
             print(summary, file=sys.stderr if args.json else sys.stdout)
             if args.json:
@@ -298,6 +324,14 @@ def main(argv: list[str] | None = None) -> int:
         _stop_all(children)
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def run_status(report: dict, *, interrupted: bool) -> str:
+    """The summary line's verdict: "interrupted" (stopped before t_end: partial metrics), else
+    "DIVERGED" or "ok"."""
+    if interrupted:
+        return "interrupted (partial metrics)"
+    return "DIVERGED" if report["diverged"] else "ok"
 
 
 def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -> dict:

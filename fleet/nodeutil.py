@@ -57,17 +57,18 @@ def pace_value(text: str) -> float:
 def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """The options every node takes: the run's options (as `fleet sim`), the run id, the mode, zenoh flags."""
     from fleet.cli import add_run_options
+    from fleet.options import positive_seconds, rate_hz, run_id
 
     p = argparse.ArgumentParser(prog=prog, description=description)
     add_run_options(p)
-    p.add_argument("--run", default="default", help="run id: every key lives under fleet/<run>/")
+    p.add_argument("--run", type=run_id, default="default", help="run id: every key lives under fleet/<run>/")
     p.add_argument("--time-mode", default="lockstep", choices=("lockstep", "realtime"), dest="time_mode",
                    help="lockstep (deterministic, sim time) or realtime (wall clock)")
     p.add_argument("--forever", action="store_true", help="run until stopped (ignore t_end; the plant keeps a ring buffer)")
     p.add_argument("--pace", type=pace_value, default=0.0, metavar="X",
                    help="lockstep: at most X times real time (0 = as fast as possible; the result is the same)")
-    p.add_argument("--telemetry-hz", type=float, default=20.0, help="telemetry rate (sim Hz in lockstep, wall Hz in realtime)")
-    p.add_argument("--start-timeout", type=float, default=120.0, help="s to wait for the other nodes")
+    p.add_argument("--telemetry-hz", type=rate_hz, default=20.0, help="telemetry rate (sim Hz in lockstep, wall Hz in realtime)")
+    p.add_argument("--start-timeout", type=positive_seconds, default=120.0, help="s to wait for the other nodes")
     add_zenoh_args(p)
     return p
 

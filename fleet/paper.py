@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fleet.options import positive_int, positive_seconds, seed_value
 from fleet.scenario import CASES, CONTROLLERS
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
@@ -422,11 +423,11 @@ def write_figures(results: dict[str, dict[str, RunOut]], out: Path, *, reference
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet paper", description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
-    p.add_argument("--t-end", type=float, default=None, help="simulated seconds (default: the scenario's, 20 s)")
+    p.add_argument("--t-end", type=positive_seconds, default=None, help="simulated seconds (default: the scenario's, 20 s)")
     p.add_argument("--reference", default=None, choices=("shared", "slots"), help="default: the scenario's")
-    p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
+    p.add_argument("--jobs", type=positive_int, default=1, help="parallel worker processes (default 1)")
     p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: scenarios/paper.toml)")
-    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    p.add_argument("--seed", type=seed_value, default=None, help="noise seed (default: the scenario's)")
     p.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of cases (default: all)")
     p.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated subset (default: all)")
     p.add_argument("--no-figures", action="store_true", help="write the tables only")

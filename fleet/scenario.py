@@ -7,7 +7,10 @@ type error (`$.estimator.L[2]`), semantic checks (graph, gains, definiteness) na
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -21,13 +24,88 @@ from fleet.formation import is_connected, laplacian, slot_offsets, undirected_ed
 from fleet.reference import Trajectory
 from plant.params import FleetPlantArrays, VesselParams
 
+from fleet.options import RATE_MAX_HZ, SEED_MAX
+
 CONTROLLERS = ("blc", "lc", "lsmc")
 CASES = ("nominal", "disturbance", "noise")
 REFERENCES = ("shared", "slots")
 
 
+#: a scenario file larger than this is refused (bytes); so is anything that is not a regular file
+MAX_FILE_BYTES = 1 << 20
+#: most vessels a scenario may hold (the graph and Delta are N x N)
+MAX_VESSELS = 1000
+#: every number in a scenario file must be finite with |x| <= this (tau_max may also be +inf: no limit)
+MAX_ABS = 1e12
+#: most plant RK4 steps per control sample (plant_hz / control_hz)
+MAX_SUBSTEPS = 1e6
+#: L + B counts as singular when its smallest eigenvalue is below this times its largest
+PD_RTOL = 1e-12
+#: bytes one vessel-sample of a run's recording takes: `fleet.engine` keeps 8 (N x 6) float64 arrays
+#: (eta, nu, tau, e, z, v_hat, vartheta, eta_d) and theta (N x 24); the plant node keeps fewer
+RECORD_BYTES_PER_VESSEL_STEP = 8 * (8 * 6 + 24)
+#: the default bound on a run's recording (bytes); FLEET_MAX_RECORD_GIB=X overrides it
+MAX_RECORD_BYTES = 2 << 30
+
+
 class ScenarioError(ValueError):
     """A scenario file or option is invalid; the message names the file and the field."""
+
+
+def max_record_bytes() -> int:
+    """The recording bound in bytes: FLEET_MAX_RECORD_GIB (GiB, a number > 0) or MAX_RECORD_BYTES."""
+    text = os.environ.get("FLEET_MAX_RECORD_GIB")
+    if not text:
+        return MAX_RECORD_BYTES
+    try:
+        gib = float(text)
+    except ValueError:
+        gib = float("nan")
+    if not (gib > 0 and math.isfinite(gib)):
+        raise ScenarioError(f"FLEET_MAX_RECORD_GIB: expected a number of GiB > 0, got {text!r}")
+    return int(gib * (1 << 30))
+
+
+def _size(nbytes: float) -> str:
+    for unit, scale in (("EiB", 1 << 60), ("PiB", 1 << 50), ("TiB", 1 << 40), ("GiB", 1 << 30), ("MiB", 1 << 20)):
+        if nbytes >= scale:
+            return f"{nbytes / scale:.3g} {unit}"
+    return f"{nbytes / 1024:.3g} KiB"
+
+
+def _field_path(path: str, key: object) -> str:
+    k = str(key)
+    if k.isidentifier():
+        return f"{path}.{k}" if path else k
+    return f"{path}.{json.dumps(k)}" if path else json.dumps(k)
+
+
+def _check_numbers(src: str, obj: object, path: str = "") -> None:
+    """Every float in the parsed file is finite with |x| <= MAX_ABS (tau_max may be +inf), every
+    integer within +-2**63; the first offender is named with its path (`vessels[2].params.mass`)."""
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str):
+        return
+    if isinstance(obj, float):
+        if path.endswith("tau_max") and obj == math.inf:
+            return
+        if not math.isfinite(obj):
+            raise _err(src, path, f"must be a finite number, got {obj}")
+        if abs(obj) > MAX_ABS:
+            raise _err(src, path, f"|value| must be <= {MAX_ABS:g}, got {obj:g}")
+        return
+    if isinstance(obj, int):
+        if abs(obj) > SEED_MAX:
+            raise _err(src, path, f"integer out of range, got {obj}")
+        return
+    if isinstance(obj, msgspec.Struct):
+        for name in obj.__struct_fields__:
+            _check_numbers(src, getattr(obj, name), _field_path(path, name))
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_numbers(src, v, _field_path(path, k))
+    elif isinstance(obj, (list, tuple)):
+        for k, v in enumerate(obj):
+            _check_numbers(src, v, f"{path}[{k}]")
 
 
 class _S(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -268,14 +346,24 @@ def parse_scenario(text: str, *, source: str = "<scenario>") -> Scenario:
     n = len(f.vessels)
     if n < 1:
         raise _err(src, "vessels", "at least one vessel is required")
+    if n > MAX_VESSELS:
+        raise _err(src, "vessels", f"at most {MAX_VESSELS} vessels, got {n}")
+    _check_numbers(src, f)
+    if not 0 <= f.seed <= SEED_MAX:
+        raise _err(src, "seed", f"must be an integer in 0..2**63-1, got {f.seed}")
     if not f.t_end > 0:
         raise _err(src, "t_end", f"must be > 0, got {f.t_end}")
     for name in ("plant_hz", "control_hz"):
-        if not getattr(f.rates, name) > 0:
-            raise _err(src, f"rates.{name}", "must be > 0")
+        val = getattr(f.rates, name)
+        if not 0 < val <= RATE_MAX_HZ:
+            raise _err(src, f"rates.{name}", f"must be > 0 and <= {RATE_MAX_HZ:g} Hz, got {val:g}")
     ratio = f.rates.plant_hz / f.rates.control_hz
+    if not ratio <= MAX_SUBSTEPS:
+        raise _err(src, "rates", f"at most {MAX_SUBSTEPS:g} plant steps per control sample, got "
+                   f"plant_hz / control_hz = {ratio:g}")
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise _err(src, "rates", "plant_hz must be an integer multiple of control_hz")
+        raise _err(src, "rates", "plant_hz must be an integer multiple of control_hz "
+                   f"(got plant_hz {f.rates.plant_hz:g}, control_hz {f.rates.control_hz:g})")
     default = _vessel_params(src, "vessel", f.vessel)
     vessels, eta0, nu0 = [], np.zeros((n, 6)), np.zeros((n, 6))
     for k, v in enumerate(f.vessels):
@@ -290,26 +378,36 @@ def parse_scenario(text: str, *, source: str = "<scenario>") -> Scenario:
     weights = f.graph.weights if f.graph.weights is not None else [1.0] * len(f.graph.edges)
     if len(weights) != len(f.graph.edges):
         raise _err(src, "graph.weights", f"expected {len(f.graph.edges)} weights (one per edge), got {len(weights)}")
+    seen_edges: dict[frozenset, int] = {}
     for k, (edge, w) in enumerate(zip(f.graph.edges, weights)):
         if len(edge) != 2:
             raise _err(src, f"graph.edges[{k}]", f"an edge is [i, j], got {edge}")
         i, j = edge
         if not (1 <= i <= n and 1 <= j <= n) or i == j:
             raise _err(src, f"graph.edges[{k}]", f"vessel ids must be distinct and in 1..{n}, got {edge}")
+        first = seen_edges.setdefault(frozenset((i, j)), k)
+        if first != k:
+            raise _err(src, f"graph.edges[{k}]", f"edge {edge} is given twice (also graph.edges[{first}] = "
+                       f"{f.graph.edges[first]}; edges are undirected: give each pair once, with one weight)")
         if not w > 0:
             raise _err(src, f"graph.weights[{k}]", f"must be > 0, got {w}")
         adj[i - 1, j - 1] = adj[j - 1, i - 1] = w
     b = _vec(src, "graph.b", f.graph.b, n, nonneg=True)
-    lb = laplacian(adjacency=adj) + np.diag(b)
-    if np.linalg.eigvalsh(lb).min() <= 1e-12:
-        why = "the graph is disconnected" if not is_connected(adjacency=adj) else "no vessel has b_i > 0"
-        raise _err(src, "graph", f"L + B is not positive definite ({why}; every connected component needs a vessel with b_i > 0)")
+    _check_definite(src, adj, b)
     # formation
     delta = np.zeros((n, n, 6))
+    seen_delta: dict[frozenset, int] = {}
     for k, d in enumerate(f.formation.delta):
         where = f"formation.delta[{k}]"
         if not (1 <= d.i <= n and 1 <= d.j <= n) or d.i == d.j:
             raise _err(src, where, f"i, j must be distinct vessel ids in 1..{n}")
+        first = seen_delta.setdefault(frozenset((d.i, d.j)), k)
+        if first != k:
+            raise _err(src, where, f"the pair ({d.i}, {d.j}) is given twice (also formation.delta[{first}]; "
+                       "Delta_ji = -Delta_ij follows from one entry)")
+        if frozenset((d.i, d.j)) not in seen_edges:
+            raise _err(src, where, f"({d.i}, {d.j}) is not an edge of graph.edges (a Delta on a non-edge would "
+                       "never be used)")
         if len(d.d) not in (3, 6):
             raise _err(src, f"{where}.d", f"expected 3 (position) or 6 values, got {len(d.d)}")
         vec = np.zeros(6)
@@ -380,6 +478,44 @@ def parse_scenario(text: str, *, source: str = "<scenario>") -> Scenario:
     return sc
 
 
+def _components(adj: np.ndarray) -> list[list[int]]:
+    n = adj.shape[0]
+    comp = [-1] * n
+    out: list[list[int]] = []
+    for s in range(n):
+        if comp[s] >= 0:
+            continue
+        comp[s] = len(out)
+        members, todo = [s], [s]
+        while todo:
+            i = todo.pop()
+            for j in np.nonzero(adj[i] > 0)[0]:
+                if comp[int(j)] < 0:
+                    comp[int(j)] = comp[s]
+                    members.append(int(j))
+                    todo.append(int(j))
+        out.append(sorted(members))
+    return out
+
+
+def _check_definite(src: str, adj: np.ndarray, b: np.ndarray) -> None:
+    """L + B must be positive definite: each connected component needs a vessel with b_i > 0, and
+    the matrix must not be numerically singular (weights and b over too many orders of magnitude)."""
+    lonely = [c for c in _components(adj) if not np.any(b[c] > 0)]
+    if lonely:
+        ids = ", ".join(str(i + 1) for i in lonely[0])
+        if len(lonely[0]) == adj.shape[0]:
+            why = "no vessel has b_i > 0"
+        else:
+            why = f"the graph is disconnected and the component of vessels {ids} has no b_i > 0"
+        raise _err(src, "graph", f"L + B is not positive definite ({why}; every connected component needs "
+                   "a vessel with b_i > 0)")
+    ev = np.linalg.eigvalsh(laplacian(adjacency=adj) + np.diag(b))
+    if not ev.min() > PD_RTOL * ev.max():
+        raise _err(src, "graph", f"L + B is numerically singular (eigenvalues {ev.min():.3g} .. {ev.max():.3g}: "
+                   f"graph.weights and graph.b span more than {1 / PD_RTOL:.0e} in ratio)")
+
+
 def _check_slots(sc: Scenario) -> None:
     try:
         slot_offsets(delta=sc.delta, adjacency=sc.adjacency)
@@ -394,18 +530,44 @@ def _check_netem(sc: Scenario) -> None:
         NetemSpec.from_toml_dict({"default": sc.file.netem.default, "links": dict(sc.file.netem.links)})
     except ImportError:  # pragma: no cover - netem package is part of the distribution
         return
-    except ValueError as exc:
-        raise _err(sc.source, "netem", str(exc)) from None
+    except ValueError as exc:  # names the field: netem.links."2->3": ...
+        msg = str(exc)
+        raise ScenarioError(f"{sc.source}: {msg}" if msg.startswith("netem") else f"{sc.source}: netem: {msg}") from None
+    for key, text in sc.file.netem.links.items():
+        try:
+            NetemSpec.from_toml_dict({"links": {key: text}}).check_vessels(n_vessels=sc.n)
+        except ValueError as exc:
+            raise _err(sc.source, f"netem.links.{json.dumps(key)}", str(exc)) from None
+
+
+def read_scenario_text(path: str | Path) -> str:
+    """The text of a scenario file: a regular file of at most MAX_FILE_BYTES, UTF-8 (ScenarioError
+    naming the file otherwise: /dev/zero, a FIFO or a directory is refused, not read)."""
+    p = Path(path)
+    try:
+        st = os.stat(p)
+        if not stat.S_ISREG(st.st_mode):
+            raise ScenarioError(f"{p}: not a regular file")
+        if st.st_size > MAX_FILE_BYTES:
+            raise ScenarioError(f"{p}: too large ({_size(st.st_size)}; a scenario file is at most "
+                                f"{_size(MAX_FILE_BYTES)})")
+        with open(p, "rb") as fh:
+            data = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{p}: too large (a scenario file is at most {_size(MAX_FILE_BYTES)})")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{p}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}): "
+                            "a scenario is a TOML file") from None
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read: {exc.strerror}") from None
-    return parse_scenario(text, source=str(p))
+    return parse_scenario(read_scenario_text(p), source=str(p))
 
 
 @dataclass(frozen=True)
@@ -482,16 +644,37 @@ def configure(
     ref = reference or sc.file.reference
     if ref not in REFERENCES:
         raise ScenarioError(f"--reference: must be shared or slots, got {ref!r}")
+    t_opt = "--t-end" if t_end is not None else f"{src}: t_end"
+    c_opt = "--control-rate" if control_hz is not None else f"{src}: rates.control_hz"
     t_end = sc.file.t_end if t_end is None else float(t_end)
-    if not t_end > 0:
-        raise ScenarioError("--t-end: must be > 0")
+    if not (t_end > 0 and math.isfinite(t_end)):
+        raise ScenarioError(f"{t_opt}: must be a finite number of seconds > 0, got {t_end:g}")
     chz = sc.file.rates.control_hz if control_hz is None else float(control_hz)
     phz = sc.file.rates.plant_hz
-    if not chz > 0:
-        raise ScenarioError("--control-rate: must be > 0")
+    if not (0 < chz <= RATE_MAX_HZ):
+        raise ScenarioError(f"{c_opt}: must be > 0 and <= {RATE_MAX_HZ:g} Hz, got {chz:g}")
     ratio = phz / chz
-    if chz > phz or abs(ratio - round(ratio)) > 1e-9:
-        phz = chz * max(1, math.ceil(ratio))  # keep the plant at least as fast, an integer multiple
+    if not ratio <= MAX_SUBSTEPS:
+        raise ScenarioError(f"{c_opt}: {chz:g} Hz is more than {MAX_SUBSTEPS:g} plant steps per control sample "
+                            f"(the plant runs at {phz:g} Hz, {src}: rates.plant_hz)")
+    if chz > phz * (1 + 1e-12) or abs(ratio - round(ratio)) > 1e-9:
+        raise ScenarioError(
+            f"{c_opt}: {chz:g} Hz does not divide the plant rate {phz:g} Hz ({src}: rates.plant_hz): the plant "
+            f"takes a whole number of RK4 steps per control sample; use {phz:g} Hz / k, e.g. "
+            + ", ".join(f"{phz / k:g}" for k in (1, 2, 5, 10, 20)) + " Hz")
+    samples = t_end * chz
+    if not samples > 0.5:  # RunSpec.steps = round(t_end * control_hz) >= 1
+        raise ScenarioError(f"{t_opt}: {t_end:g} s at {chz:g} Hz is no control sample; the run needs "
+                            f"t_end >= {1 / chz:g} s (one control period)")
+    need = samples * sc.n * RECORD_BYTES_PER_VESSEL_STEP
+    limit = max_record_bytes()
+    if need > limit:
+        raise ScenarioError(
+            f"{t_opt}: {t_end:g} s at {chz:g} Hz is {samples:.3g} control samples x {sc.n} vessels: recording "
+            f"them needs {_size(need)}, above the limit of {_size(limit)} (shorten --t-end, lower "
+            "--control-rate, or raise the limit with FLEET_MAX_RECORD_GIB)")
+    if seed is not None and (isinstance(seed, bool) or not 0 <= int(seed) <= SEED_MAX):
+        raise ScenarioError(f"--seed: must be an integer in 0..2**63-1, got {seed!r}")
     c = sc.file.controller[controller]
     e = sc.file.estimator
     gains = np.array([pack_gains(

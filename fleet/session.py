@@ -245,6 +245,8 @@ def add_zenoh_args(
     If ``default_connect`` and no ``--connect`` is given, clients connect to
     ``tcp/127.0.0.1:7447``.
     """
+    from fleet.options import positive_int
+
     g = parser.add_argument_group("zenoh")
     g.add_argument("--mode", "-m", choices=MODES, default=default_mode, help="zenoh session mode")
     g.add_argument(
@@ -261,7 +263,7 @@ def add_zenoh_args(
         help="allow non-loopback endpoints (multi-host runs); off by default",
     )
     g.add_argument(
-        "--lease-ms", type=int, default=DEFAULT_LEASE_MS,
+        "--lease-ms", type=positive_int, default=DEFAULT_LEASE_MS,
         help=f"transport lease in ms (default {DEFAULT_LEASE_MS}: a frozen node is noticed in <1 s)",
     )
     parser.set_defaults(_zenoh_default_connect=default_connect)

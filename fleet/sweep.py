@@ -955,7 +955,12 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
     log = log or (lambda msg: print(msg, file=sys.stderr))
     tasks, info = build_tasks(cfg)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"--out {out}: exists and is not a directory (the sweep writes several files into DIR)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SweepError(f"--out {out}: cannot create the directory: {exc.strerror or exc}") from None
     ident = {k: info[k] for k in IDENTITY_KEYS}  # resolved values: "--t-end 20" = the scenario's 20 s
     _check_identity(out, ident)
     config = {**info, "controllers": cfg.controllers, "seeds": cfg.seeds, "engine": cfg.engine,
@@ -1028,6 +1033,8 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
 
 
 def parser() -> argparse.ArgumentParser:
+    from fleet.options import positive_int, positive_seconds, rate_hz, seed_value
+
     p = argparse.ArgumentParser(prog="fleet sweep", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="Grid axes: " + ", ".join(AXIS_NAMES) + " (see `pydoc fleet.sweep`).")
@@ -1035,18 +1042,19 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,..[UNIT]",
                    help='a grid axis, e.g. "delay=0,50,100,200ms" or "loss=0,10,30,50%%" (repeatable: product)')
     p.add_argument("--controller", default="blc", help="comma-separated: blc,lc,lsmc (default blc)")
-    p.add_argument("--seeds", type=int, default=1, help="seeds per cell: BASE, BASE+1, ... (default 1)")
-    p.add_argument("--seed", type=int, default=None, help="BASE seed (default: the scenario's)")
-    p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1: in this process)")
+    p.add_argument("--seeds", type=positive_int, default=1, help="seeds per cell: BASE, BASE+1, ... (default 1)")
+    p.add_argument("--seed", type=seed_value, default=None, help="BASE seed, 0..2**63-1 (default: the scenario's)")
+    p.add_argument("--jobs", type=positive_int, default=1, help="local worker processes (default 1: in this process)")
     p.add_argument("--engine", default="inprocess", choices=("inprocess", "lockstep"))
     p.add_argument("--cluster", default=None, metavar="ADDRESS",
                    help="Dask distributed scheduler address (tcp://HOST:PORT); replaces --jobs")
-    p.add_argument("--t-end", type=float, default=None, help="simulated seconds per task (default: the scenario's)")
-    p.add_argument("--control-rate", type=float, default=None, help="control rate, Hz (default: the scenario's)")
+    p.add_argument("--t-end", type=positive_seconds, default=None, help="simulated seconds per task (default: the scenario's)")
+    p.add_argument("--control-rate", type=rate_hz, default=None,
+                   help="control rate, Hz, a divisor of the scenario's plant rate (default: the scenario's)")
     p.add_argument("--case", default="nominal", choices=("nominal", "disturbance", "noise"))
     p.add_argument("--reference", default=None, choices=("shared", "slots"), help="default: the scenario's")
     p.add_argument("--netem", default="", metavar="WORDS", help='tc-netem words added to every cell ("distribution normal")')
-    p.add_argument("--timeout", type=float, default=None, help="lockstep: seconds per task before it is stopped (default 600)")
+    p.add_argument("--timeout", type=positive_seconds, default=None, help="lockstep: seconds per task before it is stopped (default 600)")
     p.add_argument("--retry-crashed", action="store_true", help="on resume, run again the tasks recorded as crashed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="no heatmaps (summary only)")
@@ -1080,7 +1088,25 @@ def main(argv: list[str] | None = None) -> int:
           f"diverged {c['diverged']}, crashed {c['crashed']}"
           + (f", missing {c['missing']}" if c.get("missing") else "") + f"; results in {args.out}",
           file=sys.stderr)
-    return 130 if res.interrupted else 0
+    return exit_code(res)
+
+
+def exit_code(res: SweepOutcome) -> int:
+    """130 if interrupted; 1 if every task of the sweep crashed (no result at all: a broken scenario,
+    engine or cluster); else 0, with a warning when some crashed (a crashed task is a recorded
+    result: its row says why and --retry-crashed runs it again; a diverged cell is a result too)."""
+    c = res.counts
+    if res.interrupted:
+        return 130
+    crashed = c.get("crashed", 0)
+    if crashed and crashed == c.get("tasks"):
+        print(f"fleet sweep: every task crashed ({crashed} of {c['tasks']}; the error column of {RESULTS_JSONL} "
+              "says why): exit code 1", file=sys.stderr)
+        return 1
+    if crashed:
+        print(f"fleet sweep: warning: {crashed} of {c['tasks']} tasks crashed (see the error column of "
+              f"{RESULTS_JSONL}; --retry-crashed runs them again)", file=sys.stderr)
+    return 0
 
 
 # ----------------------------------------------------------------------------------------------

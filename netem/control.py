@@ -13,6 +13,7 @@ import sys
 import time
 
 from fleet import keys, wire
+from fleet.options import nonneg_int, positive_seconds, run_id
 from fleet.session import add_zenoh_args, config_from_args, open_session
 
 
@@ -22,11 +23,11 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("set", help="set one link (i->j, i<->j) or all links (all, *)")
     s.add_argument("link")
     s.add_argument("spec", nargs="+", help='tc-netem words, e.g. "delay 100ms 10ms loss 5%%" or "cut" or "clear"')
-    s.add_argument("--apply-at-step", type=int, default=None, help="lockstep: the step to apply at")
+    s.add_argument("--apply-at-step", type=nonneg_int, default=None, help="lockstep: the step to apply at")
     sh = sub.add_parser("show", help="print the current spec and link statistics")
     for q in (s, sh):
-        q.add_argument("--run", default="default")
-        q.add_argument("--timeout", type=float, default=5.0)
+        q.add_argument("--run", type=run_id, default="default", help="run id, [A-Za-z0-9_-]+")
+        q.add_argument("--timeout", type=positive_seconds, default=5.0)
         add_zenoh_args(q)
     return p
 
@@ -57,45 +58,69 @@ def main(argv: list[str] | None = None) -> int:
         except SpecError as exc:
             print(f"fleet netem set: refused: {exc}", file=sys.stderr)
             return 2
-    with open_session(config_from_args(args)) as s:
-        if args.verb == "show":
-            inbox = wire.LatestInbox()
-            s.declare_subscriber(keys.link_stats(run=args.run), inbox)
-            dec = wire.Decoder(wire.LinkStatsMsg)
-            deadline = time.monotonic() + args.timeout
-            while time.monotonic() < deadline:
-                if inbox.wait(timeout=0.1):
-                    for _, p in inbox.take().items():
-                        m = dec.decode(p)
-                        if m is not None:
-                            print(format_stats(m))
-                            return 0
-            print(f"fleet netem show: no link statistics from run {args.run!r} within {args.timeout} s", file=sys.stderr)
-            return 1
-        acks = wire.FifoInbox()
-        s.declare_subscriber(keys.netem_ack(run=args.run), acks)
-        pub = s.declare_publisher(keys.netem_config(run=args.run))
-        version = time.time_ns() // 1000
-        deadline = time.monotonic() + args.timeout
-        while not pub.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.01)
-        pub.put(wire.encode(wire.NetemConfig(version=version, spec=f"{link}: {words}", apply_at_step=args.apply_at_step)))
-        dec = wire.Decoder(wire.NetemAck)
-        while time.monotonic() < deadline:
-            item = acks.get(timeout=0.1)
-            if item is None:
-                continue
-            ack = dec.decode(item[1])
-            if ack is None or ack.version != version:
-                continue
-            if ack.ok:
-                at = "" if ack.applied_at_step is None else f" at step {ack.applied_at_step}"
-                print(f"applied {link}: {words}{at}")
-                return 0
-            print(f"fleet netem set: refused by the netem node: {ack.error}", file=sys.stderr)
-            return 2
-        print(f"fleet netem set: no acknowledgement from run {args.run!r} within {args.timeout} s", file=sys.stderr)
+    else:
+        link = words = ""
+    prog = f"fleet netem {args.verb}"
+    try:
+        config = config_from_args(args)
+    except Exception as exc:  # noqa: BLE001 - a bad endpoint, a non-loopback one without --allow-nonlocal, a bad --config
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    cm = open_session(config)
+    try:
+        s = cm.__enter__()
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError: no router at the endpoints
+        where = ", ".join(args.connect or []) or (f"--config {args.config}" if args.config else "tcp/127.0.0.1:7447")
+        why = str(exc).split("  at ")[0].strip()
+        print(f"{prog}: cannot reach a fleet router at {where} ({why}); is the fleet running? "
+              "Pass its router with --connect ENDPOINT (and the run id with --run)", file=sys.stderr)
         return 1
+    try:
+        return _talk(args, s, link, words)
+    finally:
+        cm.__exit__(None, None, None)
+
+
+def _talk(args, s, link: str, words: str) -> int:
+    """Show the stats or send the config and wait for its acknowledgement, on an open session."""
+    if args.verb == "show":
+        inbox = wire.LatestInbox()
+        s.declare_subscriber(keys.link_stats(run=args.run), inbox)
+        dec = wire.Decoder(wire.LinkStatsMsg)
+        deadline = time.monotonic() + args.timeout
+        while time.monotonic() < deadline:
+            if inbox.wait(timeout=0.1):
+                for _, p in inbox.take().items():
+                    m = dec.decode(p)
+                    if m is not None:
+                        print(format_stats(m))
+                        return 0
+        print(f"fleet netem show: no link statistics from run {args.run!r} within {args.timeout} s", file=sys.stderr)
+        return 1
+    acks = wire.FifoInbox()
+    s.declare_subscriber(keys.netem_ack(run=args.run), acks)
+    pub = s.declare_publisher(keys.netem_config(run=args.run))
+    version = time.time_ns() // 1000
+    deadline = time.monotonic() + args.timeout
+    while not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.01)
+    pub.put(wire.encode(wire.NetemConfig(version=version, spec=f"{link}: {words}", apply_at_step=args.apply_at_step)))
+    dec = wire.Decoder(wire.NetemAck)
+    while time.monotonic() < deadline:
+        item = acks.get(timeout=0.1)
+        if item is None:
+            continue
+        ack = dec.decode(item[1])
+        if ack is None or ack.version != version:
+            continue
+        if ack.ok:
+            at = "" if ack.applied_at_step is None else f" at step {ack.applied_at_step}"
+            print(f"applied {link}: {words}{at}")
+            return 0
+        print(f"fleet netem set: refused by the netem node: {ack.error}", file=sys.stderr)
+        return 2
+    print(f"fleet netem set: no acknowledgement from run {args.run!r} within {args.timeout} s", file=sys.stderr)
+    return 1
 
 
 if __name__ == "__main__":
