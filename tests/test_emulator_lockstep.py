@@ -238,7 +238,9 @@ def test_garbage_is_dropped_and_result_unchanged(runs, tmp_path):
 
     args = BASE + CASES["nominal"]
     clean, _, _ = runs("nominal", args)
-    with fleet_run([str(PAPER), *args, "--json", "--trace", str(tmp_path / "dirty.npz")], tmp_path, tag="ls-garb") as fr:
+    # --keep-logs: the node logs and result.npz are read after this successful run
+    with fleet_run([str(PAPER), *args, "--json", "--keep-logs", "--trace", str(tmp_path / "dirty.npz")], tmp_path,
+                   tag="ls-garb") as fr:
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s, Spammer(s, fr.run_id) as sp:
             # the launcher exits non-zero if the router, netem or plant dies; a dead agent shows in
@@ -266,7 +268,7 @@ def test_garbage_counted_for_plant_and_netem(tmp_path):
     from helpers_proc import zenoh_client
 
     args = BASE + CASES["nominal"]
-    with fleet_run([str(PAPER), *args, "--json"], tmp_path, tag="ls-garb2") as fr:
+    with fleet_run([str(PAPER), *args, "--json", "--keep-logs"], tmp_path, tag="ls-garb2") as fr:
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s, Spammer(s, fr.run_id, only=("/tau", "/command", "/netem/config")) as sp:
             rc = fr.wait()

@@ -224,9 +224,14 @@ def test_a_crashing_cell_is_recorded_and_the_rest_complete(tmp_path, monkeypatch
 
 
 def test_a_diverging_cell_is_recorded_as_diverged(tmp_path):
-    """At 30 Hz control the paper's gains diverge with ideal-delay links, but not with 100 ms delay."""
+    """At 30 Hz control the paper's gains diverge with ideal-delay links, but not with 100 ms delay.
+    (The plant at 1020 Hz, a multiple of 30 Hz: a control rate that does not divide the plant rate is refused.)"""
     out = tmp_path / "div"
-    assert sweep.main([str(PAPER_TOML), "--grid", "delay=0,100ms", "--t-end", "2", "--control-rate", "30",
+    text = PAPER_TOML.read_text()
+    assert text.count("plant_hz = 1000.0\ncontrol_hz = 1000.0") == 1
+    scen = tmp_path / "paper30.toml"
+    scen.write_text(text.replace("plant_hz = 1000.0\ncontrol_hz = 1000.0", "plant_hz = 1020.0\ncontrol_hz = 30.0"))
+    assert sweep.main([str(scen), "--grid", "delay=0,100ms", "--t-end", "2",
                        "--no-progress", "--out", str(out)]) == 0
     rows = {r["delay"]: r for r in rows_of(out)}
     assert rows["0ms"]["status"] == "diverged" and rows["0ms"]["error"].startswith("diverged at t =")
