@@ -116,16 +116,20 @@ class Watch:
             return float("inf")
         return float(shape_error(eta=self.eta, delta=delta, edges=EDGES))
 
+    def _check(self, pred, what: str):
+        """``pred()`` on fresh messages; AssertionError if the demo has exited."""
+        if not self.proc.alive():
+            raise AssertionError(f"the demo exited (rc {self.proc.p.returncode}) while waiting for {what}:\n"
+                                 f"{self.proc.stderr()}")
+        self.poll()
+        return pred()
+
     def until(self, pred, timeout: float, what: str):
         """Wait (wall time) for ``pred()``: for what the browser and the viewer do, ``timeout``
         being the page's patience."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if not self.proc.alive():
-                raise AssertionError(f"the demo exited (rc {self.proc.p.returncode}) while waiting for {what}:\n"
-                                     f"{self.proc.stderr()}")
-            self.poll()
-            r = pred()
+            r = self._check(pred, what)
             if r:
                 return r
             time.sleep(0.05)
@@ -139,11 +143,7 @@ class Watch:
         t0 = self.sim_t()
         last_t, last_move = t0, time.monotonic()
         while True:
-            if not self.proc.alive():
-                raise AssertionError(f"the demo exited (rc {self.proc.p.returncode}) while waiting for {what}:\n"
-                                     f"{self.proc.stderr()}")
-            self.poll()
-            r = pred()
+            r = self._check(pred, what)
             if r:
                 return r
             t = self.sim_t()
