@@ -9,7 +9,10 @@ as they arrive; a config applies at once. Per-link statistics are published ~5 t
 Acoustic links follow the vessels' TRUE positions, which the node takes from the plant's VesselState
 (``eta``, not the agents' possibly noisy poses): in lockstep it also waits for the states of step k of
 every live agent, so the links see exactly the positions the single-process engine uses for step k;
-in realtime it uses the newest state of each vessel.
+in realtime it uses the newest state of each vessel. The node subscribes to the states only while it
+needs them (from the start if a link is acoustic; else when a config would make one acoustic: such a
+config, and any after it, then waits for the first step whose true positions it holds, which is the
+step its acknowledgement reports), so runs without acoustic links carry no extra traffic.
 """
 
 from __future__ import annotations
@@ -21,13 +24,15 @@ import numpy as np
 
 from fleet import keys, wire
 from fleet.cli import netem_from_args, run_spec_from_args
-from fleet.linkbus import LinkBus
+from fleet.linkbus import LinkBus, merge_update
 from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
 from fleet.scenario import ScenarioError
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 from netem.spec import SpecError, format_link_spec
 
 STATS_PERIOD_S = 0.2
+#: lockstep: how long the node waits for the plant's states of a step before using the last known positions
+STATE_WAIT_S = 5.0
 
 
 def spec_text(spec) -> str:
@@ -48,12 +53,14 @@ class NetemNode:
         self.state_in = wire.FifoInbox()
         self.state_dec = wire.Decoder(wire.VesselState)
         self.states: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self.state_sub = None
+        self.fresh: set[int] = set()  # realtime: vessels whose state arrived since the subscription
+        self.state_wait_since: float | None = None
         self.tx_in = wire.FifoInbox()
         self.cfg_in = wire.FifoInbox()
         self.tx_dec = wire.Decoder(wire.Pose)
         self.cfg_dec = wire.Decoder(wire.NetemConfig)
         session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="tx"), self.tx_in)
-        session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="state"), self.state_in)
         session.declare_subscriber(keys.netem_config(run=self.rid), self.cfg_in)
         self.live = LiveSet(session, run=self.rid)
         self.rx_pubs = [declare_lockstep_publisher(session, keys.pose_rx(run=self.rid, vessel=i + 1)) for i in range(self.n)]
@@ -63,17 +70,47 @@ class NetemNode:
         self.last_stats = 0.0
         self.k = 0
         self.t = 0.0
+        if self.bus.acoustic:
+            self._subscribe_states()
 
-    def _configs(self, *, step: int | None, t: float) -> None:
+    def _subscribe_states(self) -> None:
+        if self.state_sub is None:
+            self.state_sub = self.s.declare_subscriber(keys.all_vessels(run=self.rid, leaf="state"), self.state_in)
+
+    def _makes_acoustic(self, text: str) -> bool:
+        """Would the live update ``text`` make a link acoustic (while none is now)?"""
+        if self.bus.acoustic:
+            return False
+        try:
+            new = merge_update(self.bus.spec, text)
+        except (SpecError, ValueError):
+            return False
+        return any(new.for_link(src=j + 1, dst=i + 1).acoustic is not None for (j, i) in self.bus.links)
+
+    def _configs(self, *, step: int | None, t: float, positions_ok: bool = True) -> None:
+        """Apply the due configs in order. ``positions_ok``: the true positions of this step are known;
+        a config that would make a link acoustic before they are waits (and every config after it)."""
         for _, payload in self.cfg_in.drain():
             c = self.cfg_dec.decode(payload)
             if c is not None:
                 self.pending_cfg.append(c)
         keep = []
+        blocked = False
         for c in self.pending_cfg:
-            if step is not None and c.apply_at_step is not None and c.apply_at_step > step:
+            if blocked:  # behind a config that waits for the positions: keep the order
                 keep.append(c)
                 continue
+            if step is not None and c.apply_at_step is not None and c.apply_at_step > step:
+                if self._makes_acoustic(c.spec):
+                    self._subscribe_states()  # so that the positions are there at its step
+                keep.append(c)
+                continue
+            if self._makes_acoustic(c.spec):
+                self._subscribe_states()
+                if not positions_ok:
+                    keep.append(c)
+                    blocked = True
+                    continue
             try:
                 self.bus.apply_update(c.spec, t=t)
                 ack = wire.NetemAck(version=c.version, ok=True, applied_at_step=step, step=step or 0, t=t)
@@ -94,6 +131,7 @@ class NetemNode:
                     self.states.setdefault(st.step, {})[st.vessel - 1] = pos
             else:
                 self.positions[st.vessel - 1] = pos
+                self.fresh.add(st.vessel - 1)
 
     def _positions_of_step(self, k: int) -> None:
         """Lockstep: set the links' positions to the states of step k (older ones where none came)."""
@@ -139,14 +177,18 @@ class NetemNode:
                 got = held.get(self.k, {})
                 if not live or not live <= set(got):
                     break
-                if not live <= set(self.states.get(self.k, {})):
+                have = self.state_sub is not None and live <= set(self.states.get(self.k, {}))
+                if self.state_sub is not None and not have:
                     self._drain_states(lockstep=True)  # the plant published them before the agents answered
-                    if not live <= set(self.states.get(self.k, {})):
+                    have = live <= set(self.states.get(self.k, {}))
+                    if not have and not self._give_up_waiting_for_states():
                         break
+                self.state_wait_since = None
                 t = self.k * h
                 self.t = t
-                self._positions_of_step(self.k)
-                self._configs(step=self.k, t=t)
+                if self.state_sub is not None:
+                    self._positions_of_step(self.k)
+                self._configs(step=self.k, t=t, positions_ok=have)
                 for src in sorted(got):
                     p = got[src]
                     self.bus.publish(src=src, t=p.t, payload=(np.asarray(p.eta), np.asarray(p.nu), p))
@@ -160,6 +202,19 @@ class NetemNode:
         self._stats(force=True)
         return 0
 
+    def _give_up_waiting_for_states(self) -> bool:
+        """Lockstep: true (carry on with the last known positions, and say so) after STATE_WAIT_S
+        without the plant's states of a step whose poses are all here; never a stall."""
+        now = time.monotonic()
+        if self.state_wait_since is None:
+            self.state_wait_since = now
+            return False
+        if now - self.state_wait_since < STATE_WAIT_S:
+            return False
+        print(f"fleet netem: no plant state of step {self.k} after {STATE_WAIT_S:.0f} s: acoustic links use the "
+              "last known positions for it", file=sys.stderr)
+        return True
+
     def run_realtime(self) -> int:
         t0 = time.monotonic()
         while not self.stop:
@@ -170,14 +225,16 @@ class NetemNode:
             items = ([item] if item is not None else []) + self.tx_in.drain()
             now = time.monotonic() - t0
             self.t = now
-            self._drain_states(lockstep=False)
-            self.bus.set_positions(positions=self.positions)
+            if self.state_sub is not None:
+                self._drain_states(lockstep=False)
+                self.bus.set_positions(positions=self.positions)
             for _, payload in items:
                 p = self.tx_dec.decode(payload)
                 if p is not None and 1 <= p.src <= self.n:
                     self.k = max(self.k, p.step)
                     self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
-            self._configs(step=None, t=now)
+            live = {a - 1 for a in self.live.agents()}
+            self._configs(step=None, t=now, positions_ok=self.state_sub is not None and live <= self.fresh)
             for dst in range(self.n):
                 ds = self.bus.deliver(dst=dst, t=now)
                 if ds:

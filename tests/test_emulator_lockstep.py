@@ -356,9 +356,12 @@ def test_two_runs_share_one_router(runs, tmp_path):
 # ---- a live change to an acoustic channel --------------------------------------------------------------
 
 
-def test_live_set_all_acoustic_equals_the_engine(tmp_path):
+@pytest.mark.parametrize("at_step", [["--apply-at-step", "600"], []], ids=["at-step", "asap"])
+def test_live_set_all_acoustic_equals_the_engine(tmp_path, at_step):
     """`fleet netem set all acoustic ...` during a lockstep run (noise case): applied at a defined step,
-    acknowledged with it; the engine with the same change at that step gives the same trace, bit for bit."""
+    acknowledged with it; the engine with the same change at that step gives the same trace, bit for bit.
+    (The netem node reads the plant's states only from then on: "asap" waits for the first step whose
+    true positions it holds.)"""
     import re
     import subprocess
 
@@ -377,8 +380,8 @@ def test_live_set_all_acoustic_equals_the_engine(tmp_path):
     words = ACOUSTIC.split()
     with fleet_run([str(PAPER), *args, "--json", "--trace", str(tmp_path / "run.npz")], tmp_path, tag="ls-live-ac") as fr:
         fr.wait_ready()
-        p = subprocess.run(FLEET + ["netem", "set", "--run", fr.run_id, "--connect", fr.endpoint, "--apply-at-step",
-                                    "600", "all", *words], capture_output=True, text=True, timeout=60, cwd=str(REPO),
+        p = subprocess.run(FLEET + ["netem", "set", "--run", fr.run_id, "--connect", fr.endpoint, *at_step,
+                                    "all", *words], capture_output=True, text=True, timeout=60, cwd=str(REPO),
                            stdin=subprocess.DEVNULL)
         rc = fr.wait(timeout=120)
     assert rc == 0, fr.diagnostics()
@@ -386,7 +389,8 @@ def test_live_set_all_acoustic_equals_the_engine(tmp_path):
     m = re.search(r"at step (\d+)", p.stdout)
     assert m is not None, p.stdout
     step = int(m.group(1))
-    assert 600 <= step < 1100, step  # at the asked step, or the next one the node processed if it came late
+    # at the asked step (or the next one the node processed, had it come late); asap: some step of the run
+    assert (600 <= step < 1100) if at_step else (0 < step < 1150), step
     run = configure(load_scenario(PAPER), case="noise", t_end=12.0, control_hz=100.0, seed=7)
     bus = LinkBus(spec=parse_netem_spec("delay 10ms"), n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
     res = simulate(run, links=ScheduledLinks(bus, [(step * run.h, f"*: {ACOUSTIC}")]), stale=stale_from_run(run),
