@@ -905,6 +905,10 @@ def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
     run0 = configure(sc, controller=cfg.controllers[0], case=cfg.case, reference=cfg.reference, t_end=cfg.t_end,
                      control_hz=cfg.control_rate, seed=cfg.seed)
     base_seed = run0.seed
+    from fleet.options import SEED_MAX
+
+    if base_seed + cfg.seeds - 1 > SEED_MAX:
+        raise SweepError(f"--seeds: seeds {base_seed}..{base_seed + cfg.seeds - 1} go past 2**63-1")
     cells = cells_of(cfg.axes)
     for cell in cells:
         words = task_netem(sc, cell, cfg.netem)

@@ -377,3 +377,11 @@ def test_netem_control_without_a_router(verb, capsys):
     assert control.main([*verb, "--connect", ep, "--timeout", "1"]) == 1
     err = capsys.readouterr().err
     assert f"cannot reach a fleet router at {ep}" in err and "--connect" in err and "Traceback" not in err, err
+
+
+def test_sweep_seeds_past_the_seed_range(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert sweep.main([str(PAPER), "--seed", str(2**63 - 1), "--seeds", "2", "--t-end", "0.05", "--control-rate",
+                       "100", "--no-progress", "--out", str(out)]) == 2
+    assert "--seeds: seeds 9223372036854775807..9223372036854775808" in capsys.readouterr().err
+    assert not out.exists()
