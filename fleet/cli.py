@@ -153,14 +153,22 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__.strip())
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
-    if cmd == "netem":
-        if rest and rest[0] in ("set", "show"):
-            return _module_main("netem.control", rest)
-        return _module_main("netem.node", rest)
-    if cmd not in COMMANDS:
+    if cmd != "netem" and cmd not in COMMANDS:
         print(f"fleet: unknown command {cmd!r}\n\n{__doc__.strip()}", file=sys.stderr)
         return 2
-    return COMMANDS[cmd](rest)
+    try:
+        if cmd == "netem":
+            if rest and rest[0] in ("set", "show"):
+                return _module_main("netem.control", rest)
+            return _module_main("netem.node", rest)
+        return COMMANDS[cmd](rest)
+    except Exception as exc:  # a zenoh error (no router at --connect, a bad --config): one line, no traceback
+        if type(exc).__name__ != "ZError" or not type(exc).__module__.startswith("zenoh"):
+            raise
+        why = str(exc).split("  at ")[0].strip()
+        print(f"fleet {cmd}: zenoh: {why} (is the fleet's router running? --connect ENDPOINT names it)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -385,3 +385,11 @@ def test_sweep_seeds_past_the_seed_range(tmp_path, capsys):
                        "100", "--no-progress", "--out", str(out)]) == 2
     assert "--seeds: seeds 9223372036854775807..9223372036854775808" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("node", [["plant"], ["agent", "--id", "1"]])
+def test_node_without_a_router_says_so(node, capsys):
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    assert cli.main([*node, str(PAPER), "--t-end", "0.1", "--connect", ep]) == 1
+    err = capsys.readouterr().err
+    assert f"fleet {node[0]}: zenoh: Unable to connect" in err and "--connect" in err and "Traceback" not in err, err
