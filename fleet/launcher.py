@@ -26,8 +26,8 @@ import numpy as np
 
 from fleet.cli import add_run_options, run_spec_from_args
 from fleet.hosts import HostsError, load_hosts, plan_run
-from fleet.nodeutil import die_with_parent, pace_value
-from fleet.options import port_value, positive_seconds, rate_hz, run_id
+from fleet.nodeutil import die_with_parent
+from fleet.options import pace_value, port_value, positive_seconds, rate_hz, run_id
 from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
 

@@ -43,21 +43,10 @@ def die_with_parent(sig: int = signal.SIGTERM):
     return preexec
 
 
-def pace_value(text: str) -> float:
-    """argparse type of ``--pace``: a finite number >= 0 (times real time; 0 = unpaced)."""
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
-    if not (x >= 0 and x < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return x
-
-
 def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """The options every node takes: the run's options (as `fleet sim`), the run id, the mode, zenoh flags."""
     from fleet.cli import add_run_options
-    from fleet.options import positive_seconds, rate_hz, run_id
+    from fleet.options import pace_value, positive_seconds, rate_hz, run_id
 
     p = argparse.ArgumentParser(prog=prog, description=description)
     add_run_options(p)

@@ -71,6 +71,14 @@ def positive_seconds(text: str) -> float:
     return x
 
 
+def pace_value(text: str) -> float:
+    """``--pace``: a finite factor of real time >= 0 (0 = unpaced)."""
+    x = _number(text)
+    if not (x >= 0 and math.isfinite(x)):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0 (times real time), got {text!r}")
+    return x
+
+
 def rate_hz(text: str) -> float:
     """A rate in Hz: finite, > 0 and at most RATE_MAX_HZ (``--control-rate``, ``--telemetry-hz``, ``--rate``)."""
     x = _number(text)

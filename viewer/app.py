@@ -38,6 +38,7 @@ import numpy as np
 
 from fleet import keys, wire
 from fleet.formation import shape_error, slot_offsets, undirected_edges
+from fleet.options import port_value, rate_hz
 from fleet.session import add_zenoh_args, config_from_args, declare_lockstep_publisher, open_session
 from viewer import validate as V
 
@@ -841,23 +842,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, help="scenario file: graph, initial Delta and reference trajectory")
     p.add_argument("--reference", default=None, choices=("shared", "slots"),
                    help="reference mode of the formations this viewer sends (default: the scenario's)")
-    p.add_argument("--port", type=int, default=8080, help="HTTP port of the viewer (default 8080)")
+    p.add_argument("--port", type=port_value, default=8080, help="HTTP port of the viewer (default 8080)")
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1 only)")
-    p.add_argument("--rate", type=positive_rate, default=20.0, help="scene update rate, Hz (default 20)")
+    p.add_argument("--rate", type=rate_hz, default=20.0, help="scene update rate, Hz (default 20)")
     p.add_argument("--no-trails", dest="trails", action="store_false", help="start with the trails hidden")
     add_zenoh_args(p)
     return p
-
-
-def positive_rate(text: str) -> float:
-    """argparse type of ``--rate``: a finite number of Hz in (0, 1000]."""
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a rate in Hz, got {text!r}") from None
-    if not 0 < x <= 1000:
-        raise argparse.ArgumentTypeError(f"expected a rate in (0, 1000] Hz, got {text!r}")
-    return x
 
 
 def start_viser(host: str, port: int):

@@ -28,7 +28,8 @@ import threading
 import time
 from pathlib import Path
 
-from fleet.nodeutil import die_with_parent, pace_value
+from fleet.nodeutil import die_with_parent
+from fleet.options import pace_value, port_value, positive_seconds, rate_hz
 from fleet.session import free_tcp_port, make_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,27 +42,25 @@ __all__ = ["main", "build_parser", "FleetChild"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from viewer.app import positive_rate
-
     p = argparse.ArgumentParser(prog="fleet demo", description="Start a realtime fleet and the web viewer.")
     p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO), help="scenario TOML (default: the paper's)")
-    p.add_argument("--port", type=int, default=8080, help="HTTP port of the viewer (default 8080)")
+    p.add_argument("--port", type=port_value, default=8080, help="HTTP port of the viewer (default 8080)")
     p.add_argument("--host", default="127.0.0.1", help="interface the viewer serves on (default 127.0.0.1 only)")
     p.add_argument("--controller", default="blc", choices=("blc", "lc", "lsmc"))
     p.add_argument("--case", default="nominal", choices=("nominal", "disturbance", "noise"))
     p.add_argument("--reference", default="slots", choices=("shared", "slots"),
                    help="slots (default): eta_i^d = eta^d + h_i, the fleet takes the Delta shape")
-    p.add_argument("--control-rate", type=float, default=DEMO_CONTROL_HZ,
+    p.add_argument("--control-rate", type=rate_hz, default=DEMO_CONTROL_HZ,
                    help=f"control rate, Hz (default {DEMO_CONTROL_HZ:g}: a realtime rate a laptop keeps with "
                         "one process per agent; the paper's 1 kHz is for lockstep and `fleet sim`)")
     p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
                    help="realtime (default) or lockstep: deterministic, paced by --pace")
     p.add_argument("--pace", type=pace_value, default=1.0, metavar="X",
                    help="lockstep: at most X times real time (default 1; 0 = as fast as possible)")
-    p.add_argument("--rate", type=positive_rate, default=20.0, help="scene update rate of the viewer, Hz (default 20)")
+    p.add_argument("--rate", type=rate_hz, default=20.0, help="scene update rate of the viewer, Hz (default 20)")
     p.add_argument("--no-trails", dest="trails", action="store_false", help="start with the trails hidden")
-    p.add_argument("--router-port", type=int, default=None, help="router port on 127.0.0.1 (default: a free one)")
-    p.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT_S, help="seconds to wait for the fleet")
+    p.add_argument("--router-port", type=port_value, default=None, help="router port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--ready-timeout", type=positive_seconds, default=READY_TIMEOUT_S, help="seconds to wait for the fleet")
     return p
 
 
