@@ -435,7 +435,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0), or a bad option (2; its message is printed)
+        return int(exc.code or 0)
     from tqdm import tqdm
 
     from fleet.scenario import ScenarioError, load_scenario
