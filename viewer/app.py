@@ -687,18 +687,24 @@ class ViewerNode:
                             out[i] = max(out[i] or 0.0, ac.range_m)
         return out if any(r is not None for r in out) else None
 
-    def link_fields(self, link: str) -> tuple[float, float, float, bool] | None:
-        """(delay ms, jitter ms, loss %, cut) of a link in the fleet's current spec (for the GUI)."""
+    def _link_spec_of(self, link: str):
+        """The LinkSpec of a GUI link name (``all``/``*``, ``i->j`` or ``i<->j``) in the fleet's
+        current spec, or None before the spec is known."""
         with self._lock:
             spec = self._link_spec
         if spec is None:
             return None
         if link in ("all", "*"):
-            ls = spec.default
-        else:
-            sep = "<->" if "<->" in link else "->"
-            a, b = (int(x) for x in link.split(sep))
-            ls = spec.for_link(src=a, dst=b)
+            return spec.default
+        sep = "<->" if "<->" in link else "->"
+        a, b = (int(x) for x in link.split(sep))
+        return spec.for_link(src=a, dst=b)
+
+    def link_fields(self, link: str) -> tuple[float, float, float, bool] | None:
+        """(delay ms, jitter ms, loss %, cut) of a link in the fleet's current spec (for the GUI)."""
+        ls = self._link_spec_of(link)
+        if ls is None:
+            return None
         loss = 0.0
         if ls.loss is not None and hasattr(ls.loss, "probability"):
             loss = 100.0 * float(ls.loss.probability)
@@ -707,16 +713,9 @@ class ViewerNode:
     def link_acoustic_words(self, link: str) -> str | None:
         """The acoustic sub-words of a link in the fleet's current spec ("" for the defaults), None if
         the link is not acoustic (for the GUI)."""
-        with self._lock:
-            spec = self._link_spec
-        if spec is None:
+        ls = self._link_spec_of(link)
+        if ls is None:
             return None
-        if link in ("all", "*"):
-            ls = spec.default
-        else:
-            sep = "<->" if "<->" in link else "->"
-            a, b = (int(x) for x in link.split(sep))
-            ls = spec.for_link(src=a, dst=b)
         if ls.acoustic is None:
             return None
         from netem.spec import LinkSpec, format_link_spec
