@@ -8,6 +8,9 @@
   fleet plant|agent|netem|router   the nodes, runnable alone for multi-host runs
   fleet netem set LINK SPEC / fleet netem show   live link control
   fleet sweep SCENARIO ...    communication-fault sweeps
+  fleet record FILE.mcap --connect ENDPOINT --run ID   record a running fleet (MCAP)
+  fleet report FILE.mcap --out DIR   metrics JSON and figures of a recording
+  fleet export FILE.mcap --csv DIR   a recording's channels as CSV tables
 """
 
 from __future__ import annotations
@@ -73,6 +76,8 @@ def cmd_sim(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="fleet sim", description="Run a scenario in the single-process engine.")
     add_run_options(p)
     p.add_argument("--out", default=None, metavar="DIR", help="write metrics.json, trace.npz and figures here")
+    p.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="write the run as an MCAP recording (fleet report / fleet export / Foxglove read it)")
     args = p.parse_args(argv)
     from fleet.engine import simulate
     from fleet.metrics import metrics_of, write_trace
@@ -103,6 +108,17 @@ def cmd_sim(argv: list[str]) -> int:
             return 130
         raise
     m = metrics_of(res, run)
+    if args.record:
+        from fleet.recording import RecordingError, options_of, record_sim, run_meta
+        from fleet.scenario import read_scenario_text
+
+        meta = run_meta(source="sim", scenario_path=str(args.scenario), scenario_text=read_scenario_text(args.scenario),
+                        options=options_of(run, netem=args.netem, mode="engine"), argv=["fleet", "sim", *argv])
+        try:
+            record_sim(args.record, res=res, run=run, meta=meta)
+        except RecordingError as exc:
+            print(f"fleet sim: {exc}", file=sys.stderr)
+            return 1
     if args.trace:
         write_trace(args.trace, t=res.t, eta=res.eta, nu=res.nu, tau=res.tau)
     if args.out:
@@ -144,7 +160,16 @@ COMMANDS = {
     "agent": lambda a: _module_main("agents.node", a),
     "router": lambda a: _module_main("fleet.router", a),
     "sweep": lambda a: _module_main("fleet.sweep", a),
+    "record": lambda a: _module_main("fleet.record_node", a),
+    "report": lambda a: _report_main("main_report", a),
+    "export": lambda a: _report_main("main_export", a),
 }
+
+
+def _report_main(name: str, argv: list[str]) -> int:
+    from fleet import report
+
+    return int(getattr(report, name)(argv) or 0)
 
 
 def main(argv: list[str] | None = None) -> int:

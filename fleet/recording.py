@@ -425,7 +425,7 @@ def read_recording(path: str | Path, *, partial: bool = False) -> Recording:
     a truncated file is read up to its last complete chunk."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.stream_reader import StreamReader, breakup_chunk
 
     p = Path(path)
     try:
@@ -446,22 +446,26 @@ def read_recording(path: str | Path, *, partial: bool = False) -> Recording:
             raise RecordingError(f"{p}: not an MCAP file (bad magic; {size} bytes)")
         fh.seek(0)
         try:
-            for rec in StreamReader(fh, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    if ch is None:
-                        raise RecordingError(f"{p}: corrupt: a message on unknown channel {rec.channel_id}")
-                    msgs.setdefault(ch.topic, []).append((rec.log_time, bytes(rec.data)))
-                elif isinstance(rec, Metadata):
-                    meta[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Chunk):
+            for outer in StreamReader(fh, skip_magic=False, emit_chunks=True, validate_crcs=True).records:
+                if isinstance(outer, Chunk):
+                    inner = breakup_chunk(outer, validate_crc=True)
                     chunks += 1
-                elif isinstance(rec, Footer):
-                    complete = True
+                else:
+                    inner = [outer]
+                for rec in inner:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                    elif isinstance(rec, Message):
+                        ch = channels.get(rec.channel_id)
+                        if ch is None:
+                            raise RecordingError(f"{p}: corrupt: a message on unknown channel {rec.channel_id}")
+                        msgs.setdefault(ch.topic, []).append((rec.log_time, bytes(rec.data)))
+                    elif isinstance(rec, Metadata):
+                        meta[rec.name] = dict(rec.metadata)
+                    elif isinstance(rec, Footer):
+                        complete = True
         except RecordingError:
             raise
         except (McapError, EOFError, ValueError, KeyError, IndexError, OSError, MemoryError) as exc:

@@ -1,0 +1,328 @@
+"""The recorder node (`fleet record FILE.mcap --connect ENDPOINT --run ID`): records a running fleet.
+
+A passive subscriber to ``fleet/<run>/**`` and the run's liveliness tokens: it is in no barrier, so
+the fleet never waits for it, and its death (SIGTERM, SIGKILL) changes nothing for the fleet. Every
+message is decoded with fleet.wire (strictly; a malformed one is counted, never written) and written
+by fleet.recording: the plant's states and the agents' inputs as /vessel/<i>/truth and
+/vessel/<i>/control, the agents' telemetry as /vessel/<i>/signals, link statistics as /links, the
+scene (FrameTransform, SceneEntity) once every vessel's state of a step is in, and every other message
+as received under /raw/... .
+
+SIGTERM or SIGINT: the node writes what it has received and finalises the file (exit 0). After
+SIGKILL the file is readable (`fleet report --partial`) up to its last complete chunk: a chunk is
+closed every FLUSH_S (1 s) of wall time or CHUNK_BYTES of records, whichever comes first.
+
+Counts (metadata ``fleet.counts``): per key of the every-step kinds (state, tau, tx, rx) the steps
+received against the steps published, from the messages' own step numbers (a fleet publishes each
+of them once per control step from step 0: published = last step + 1, missing = published -
+received, gaps = the missing ones after the first step received, i.e. not counting a late start);
+per other key the messages received; malformed messages dropped per reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fleet import keys, wire
+from fleet.recording import FLUSH_S, VISUAL_HZ, RecordingError, RecordingWriter, options_of, run_meta
+
+#: wire leaves published once per control step by each vessel (counted by step number)
+PER_STEP_LEAVES = ("state", "tau", "tx", "rx")
+
+
+class StepCount:
+    """Steps received on one key: count, first and last step (a key is published once per step)."""
+
+    __slots__ = ("received", "first", "last")
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.first = -1
+        self.last = -1
+
+    def add(self, step: int) -> None:
+        self.received += 1
+        if self.first < 0 or step < self.first:
+            self.first = step
+        self.last = max(self.last, step)
+
+    def as_dict(self) -> dict:
+        published = self.last + 1  # from step 0 to the newest step seen
+        return {"received": self.received, "first_step": self.first, "last_step": self.last,
+                "published": published, "missing": published - self.received,
+                "gaps": (self.last - self.first + 1) - self.received if self.received else 0}
+
+
+class Recorder:
+    """The node's loop state: a writer, the counters and the step assembly for the scene."""
+
+    def __init__(self, writer: RecordingWriter, *, run_id: str, n: int, run=None) -> None:
+        self.w = writer
+        self.rid = run_id
+        self.prefix = keys.run_prefix(run=run_id) + "/"
+        self.n = n
+        self.run = run
+        self.dec = wire.AnyDecoder()
+        self.per_step: dict[str, StepCount] = {}
+        self.other: dict[str, int] = {}
+        self.dropped: dict[str, int] = {}
+        self.t = 0.0
+        self.first_wall: float | None = None
+        self.last_wall: float | None = None
+        self.first_step = self.last_step = -1
+        self._pending: dict[int, np.ndarray] = {}
+        self._pending_n: dict[int, int] = {}
+        self._traj = None
+        if run is not None:
+            from fleet.reference import pack
+
+            self._traj = pack(run.scenario.trajectory)
+
+    def on_message(self, key: str, payload: bytes) -> None:
+        before = self.dec.dropped
+        msg = self.dec.decode(payload)
+        if msg is None:
+            if self.dec.dropped > before:
+                self.dropped[key] = self.dropped.get(key, 0) + 1
+            return
+        tail = key[len(self.prefix):] if key.startswith(self.prefix) else key
+        t = getattr(msg, "t", None)
+        if t is not None:
+            self.t = max(self.t, float(t))
+        leaf = tail.rsplit("/", 1)[-1] if tail.startswith("vessel/") else ""
+        if leaf in PER_STEP_LEAVES:
+            self.per_step.setdefault(tail, StepCount()).add(msg.step)
+        else:
+            self.other[tail] = self.other.get(tail, 0) + 1
+        now = time.time()
+        if isinstance(msg, wire.VesselState):
+            self._state(msg)
+        elif isinstance(msg, wire.Control):
+            self.w.control(vessel=msg.vessel, step=msg.step, t=msg.t, wall=now, tau=list(msg.tau),
+                           v_hat=None if msg.v_hat is None else list(msg.v_hat))
+        elif isinstance(msg, wire.Telemetry):
+            self.w.signals(vessel=msg.vessel, step=msg.step, t=msg.t, wall=now, e=list(msg.e), tau=list(msg.tau))
+            self.w.raw(topic="/raw/" + tail, msg=msg, t=msg.t)
+        elif isinstance(msg, wire.LinkStatsMsg):
+            stats = {name: {"sent": s.sent, "delivered": s.delivered, "dropped": s.dropped,
+                            "delay_mean_ms": s.delay_mean_ms, "delay_p50_ms": s.delay_p50_ms,
+                            "delay_p99_ms": s.delay_p99_ms} for name, s in msg.links.items()}
+            self.w.links(step=msg.step, t=msg.t, wall=now, stats=stats)
+            self.w.raw(topic="/raw/" + tail, msg=msg, t=msg.t)
+        else:
+            self.w.raw(topic="/raw/" + tail, msg=msg, t=self.t if t is None else float(t))
+
+    def _state(self, msg: wire.VesselState) -> None:
+        self.w.truth(vessel=msg.vessel, step=msg.step, t=msg.t, wall=msg.wall, eta=list(msg.eta), nu=list(msg.nu),
+                     eta_meas=list(msg.eta_meas), nu_meas=list(msg.nu_meas))
+        if self.first_wall is None or msg.step < self.first_step:
+            self.first_wall, self.first_step = msg.wall, msg.step
+        if msg.step >= self.last_step:
+            self.last_wall, self.last_step = msg.wall, msg.step
+        if not 1 <= msg.vessel <= self.n:
+            return
+        k = msg.step
+        rows = self._pending.get(k)
+        if rows is None:
+            if len(self._pending) > 64:  # a step whose other states never come (a vessel gone): forget
+                for old in sorted(self._pending)[:32]:
+                    self._pending.pop(old)
+                    self._pending_n.pop(old)
+            rows = self._pending[k] = np.zeros((self.n, 6))
+            self._pending_n[k] = 0
+        rows[msg.vessel - 1] = msg.eta
+        self._pending_n[k] += 1
+        if self._pending_n[k] == self.n:
+            self._pending.pop(k)
+            self._pending_n.pop(k)
+            if self.w.visual_due(msg.t):
+                eta_d = None
+                if self._traj is not None:
+                    from fleet.engine import reference_all
+
+                    eta_d = reference_all(self._traj, self.run.offsets, float(msg.t))[:, 0]
+                self.w.scene(t=msg.t, eta=rows, eta_d=eta_d)
+
+    def on_liveliness(self, key: str, alive: bool) -> None:
+        try:
+            _, role, ident = keys.parse_liveliness(key)
+        except ValueError:
+            return
+        self.w.liveliness(key=key, role=role, ident=ident, alive=alive, t=self.t, wall=time.time())
+
+    def counts(self) -> dict:
+        return {"per_step": {k: c.as_dict() for k, c in sorted(self.per_step.items())},
+                "received": dict(sorted(self.other.items())),
+                "dropped": dict(sorted(self.dropped.items())),
+                "dropped_reasons": dict(self.dec.reasons)}
+
+    def wall_s(self) -> float:
+        """The run's wall time estimated from the plant's publication stamps of its first and last
+        state, extended by one step (the plant measures its loop; this is within a step of it)."""
+        if self.first_wall is None or self.last_step <= self.first_step:
+            return 0.0
+        k = self.last_step - self.first_step
+        return float((self.last_wall - self.first_wall) * (k + 1) / k)
+
+
+def _result(rec: Recorder, plant_result: str | None) -> dict:
+    """The ``fleet.result`` metadata: the plant's own figures when its result file is there."""
+    if plant_result and Path(plant_result).is_file():
+        try:
+            with np.load(plant_result) as r:
+                return {"wall_s": float(r["wall_s"]), "diverged": bool(r["diverged"]),
+                        "dead_agents": [int(x) for x in r["dead"]], "wall_s_source": "plant"}
+        except (OSError, KeyError, ValueError) as exc:
+            print(f"fleet record: {plant_result}: unreadable ({exc}); wall_s is the recorder's estimate",
+                  file=sys.stderr)
+    return {"wall_s": rec.wall_s(), "wall_s_source": "recorder (plant publication stamps)"}
+
+
+def parser() -> argparse.ArgumentParser:
+    from fleet.options import pace_value, positive_seconds, rate_hz, run_id, seed_value
+    from fleet.session import add_zenoh_args
+
+    p = argparse.ArgumentParser(prog="fleet record", description="Record a running fleet to an MCAP file.")
+    p.add_argument("file", metavar="FILE.mcap", help="the recording to write (replaced if it exists)")
+    p.add_argument("--run", type=run_id, default="default", help="run id: record fleet/<run>/**")
+    p.add_argument("--scenario", default=None, metavar="FILE",
+                   help="the fleet's scenario: kept in the file, so that fleet report can compute metrics")
+    p.add_argument("--controller", default="blc", choices=("blc", "lc", "lsmc"))
+    p.add_argument("--case", default="nominal", choices=("nominal", "disturbance", "noise"))
+    p.add_argument("--reference", default=None, choices=("shared", "slots"))
+    p.add_argument("--t-end", type=positive_seconds, default=None)
+    p.add_argument("--control-rate", type=rate_hz, default=None)
+    p.add_argument("--seed", type=seed_value, default=None)
+    p.add_argument("--netem", default=None, metavar="SPEC")
+    p.add_argument("--time-mode", default="lockstep", choices=("lockstep", "realtime"), dest="time_mode")
+    p.add_argument("--visual-hz", type=rate_hz, default=VISUAL_HZ, help="sim Hz of the Foxglove scene channels")
+    p.add_argument("--flush-s", type=positive_seconds, default=FLUSH_S,
+                   help="close a chunk at least this often (wall s): what a SIGKILL can lose at most")
+    p.add_argument("--plant-result", default=None, metavar="FILE.npz",
+                   help="the plant's --result file (fleet run passes it): when it exists at the end, the "
+                        "plant's own wall_s and diverged go into the recording (else the recorder's estimate)")
+    p.add_argument("--ident", default="0", help="this recorder's liveliness ident (logger/<ident>)")
+    # accepted (and ignored) so that a launcher can pass every node the same options
+    p.add_argument("--telemetry-hz", type=rate_hz, default=20.0, help=argparse.SUPPRESS)
+    p.add_argument("--start-timeout", type=positive_seconds, default=120.0, help=argparse.SUPPRESS)
+    p.add_argument("--forever", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--pace", type=pace_value, default=0.0, help=argparse.SUPPRESS)
+    add_zenoh_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)
+    from fleet.nodeutil import StopFlag
+    from fleet.scenario import ScenarioError, configure, parse_scenario, read_scenario_text
+    from fleet.session import config_from_args, open_session
+
+    stop = StopFlag()
+    run = None
+    text = None
+    try:
+        if args.scenario:
+            text = read_scenario_text(args.scenario)
+            run = configure(parse_scenario(text, source=str(args.scenario)), controller=args.controller,
+                            case=args.case, reference=args.reference, t_end=args.t_end,
+                            control_hz=args.control_rate, seed=args.seed)
+        keys.liveliness(run=args.run, role="logger", ident=args.ident)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet record: {exc}", file=sys.stderr)
+        return 2
+    opts = options_of(run, netem=args.netem, mode=args.time_mode) if run is not None else {"mode": args.time_mode}
+    meta = run_meta(source="record", scenario_path=args.scenario, scenario_text=text, options=opts,
+                    argv=["fleet", "record", *argv], run_id=args.run)
+    n = run.n if run is not None else 64
+    try:
+        writer = RecordingWriter(Path(args.file), n=n, run_meta=meta, visual_hz=args.visual_hz)
+    except RecordingError as exc:
+        print(f"fleet record: {exc}", file=sys.stderr)
+        return 1
+    rec = Recorder(writer, run_id=args.run, n=n, run=run)
+    inbox = wire.FifoInbox()
+    alive: queue.SimpleQueue[tuple[str, bool]] = queue.SimpleQueue()
+
+    def on_token(sample) -> None:
+        import zenoh
+
+        alive.put((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    try:
+        with open_session(config_from_args(args)) as s:
+            sub = s.declare_subscriber(keys.run_all(run=args.run), inbox)
+            lsub = s.liveliness().declare_subscriber(keys.all_liveliness(run=args.run), on_token, history=True)
+            s.liveliness().declare_token(keys.liveliness(run=args.run, role="logger", ident=args.ident))
+            print(f"fleet record: recording run {args.run} to {args.file}", file=sys.stderr, flush=True)
+            next_flush = time.monotonic() + args.flush_s
+            while not stop:
+                item = inbox.get(timeout=0.05)
+                if item is not None:
+                    rec.on_message(*item)
+                    for k, p in inbox.drain():
+                        rec.on_message(k, p)
+                while True:
+                    try:
+                        rec.on_liveliness(*alive.get_nowait())
+                    except queue.Empty:
+                        break
+                if time.monotonic() >= next_flush:
+                    writer.flush()
+                    next_flush = time.monotonic() + args.flush_s
+            lsub.undeclare()
+            sub.undeclare()
+            for k, p in inbox.drain():  # what arrived before the subscriber went
+                rec.on_message(k, p)
+    finally:
+        counts = rec.counts()
+        writer.close(result=_result(rec, args.plant_result), counts=counts)
+    lost = sum(c["missing"] for c in counts["per_step"].values())
+    print(f"fleet record: {args.file} written; per-step messages missing: {lost}; "
+          f"malformed dropped: {sum(counts['dropped'].values())}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+# ------------------------------------------------------------------------------ for the launcher
+
+
+def recorder_argv(*, py: list[str], file: str, node_args: list[str], endpoint: str,
+                  plant_result: str | None = None) -> list[str]:
+    """The recorder's command line in a `fleet run`: ``node_args`` are the options every node gets
+    (the scenario first), ``endpoint`` the router's, ``plant_result`` the plant's --result file."""
+    extra = ["--plant-result", str(plant_result)] if plant_result else []
+    return py + ["record", str(Path(file).resolve()), "--scenario", node_args[0], *node_args[1:],
+                 "--connect", endpoint, *extra]
+
+
+def wait_recorder(live, proc, *, timeout: float) -> bool:
+    """Wait until the recorder's liveliness token is up (it declares it after its subscribers, so
+    every node started afterwards is recorded from its first message); False if it exited or timed out."""
+    live.wait_for(lambda s: ("logger", "0") in s or proc.poll() is not None, timeout=timeout)
+    return ("logger", "0") in live.snapshot() and proc.poll() is None
+
+
+def stop_recorder(proc, *, timeout: float = 120.0) -> int | None:
+    """SIGTERM the recorder and wait for it to write its backlog and finalise the file (its exit
+    code; None if it did not finish within ``timeout`` s: then the caller's clean-up kills it and the
+    file is readable to its last complete chunk)."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None

@@ -1,0 +1,275 @@
+"""Recordings (fleet/recording.py, fleet/report.py, fleet/record_node.py's Recorder) without processes.
+
+- `fleet sim --record` then `fleet report`: the metrics are `fleet sim --json`'s, every key, equal;
+- the recorder's message path (wire messages as a lockstep fleet publishes them, fed to the Recorder)
+  reports the engine's metrics too (deterministic keys equal; the counts say nothing is missing);
+- every channel is readable by the mcap library with its schema: each JSON message validates
+  against its channel's JSON schema, each Foxglove channel's schema is the SDK's own and its
+  messages parse with it (protobuf);
+- a truncated, a corrupt and a foreign file give one line on stderr and exit 1 (no traceback);
+  a truncated file is readable with --partial up to its last complete chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet.metrics import METRIC_KEYS
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER = REPO / "scenarios" / "paper.toml"
+FLEET = [sys.executable, "-m", "fleet.cli"]
+#: a short paper run (100 Hz control, 1.5 s: 150 steps; the engine takes well under a second)
+SIM_ARGS = [str(PAPER), "--t-end", "1.5", "--control-rate", "100"]
+DETERMINISTIC = tuple(k for k in METRIC_KEYS if k not in ("wall_s", "rtf"))
+
+
+def _fleet(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(FLEET + list(args), capture_output=True, text=True, cwd=REPO, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def sim_recording(tmp_path_factory) -> tuple[Path, dict]:
+    d = tmp_path_factory.mktemp("rec")
+    f = d / "sim.mcap"
+    r = _fleet("sim", *SIM_ARGS, "--json", "--record", str(f))
+    assert r.returncode == 0, r.stderr
+    return f, json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_sim_record_report_equals_json(sim_recording, tmp_path):
+    f, sim = sim_recording
+    r = _fleet("report", str(f), "--out", str(tmp_path / "rep"), "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout.strip().splitlines()[-1])
+    # every metric, printed as fleet sim --json prints it (json.dumps: shortest repr of the float)
+    assert json.dumps({k: rep[k] for k in METRIC_KEYS}) == json.dumps({k: sim[k] for k in METRIC_KEYS})
+    assert json.loads((tmp_path / "rep" / "metrics.json").read_text()) == rep
+    figs = sorted(p.name for p in (tmp_path / "rep").glob("*.png"))
+    assert figs == ["nominal_blc_auv1.png", "nominal_blc_fleet.png", "nominal_blc_motion3d.png"]
+
+
+def test_metadata_holds_scenario_options_argv(sim_recording):
+    from fleet.recording import read_recording
+
+    rec = read_recording(sim_recording[0])
+    run = rec.run
+    assert run["scenario_text"] == PAPER.read_text()
+    opts = json.loads(run["options"])
+    assert opts["control_hz"] == 100.0 and opts["t_end"] == 1.5 and opts["controller"] == "blc"
+    assert json.loads(run["argv"])[:2] == ["fleet", "sim"]
+    counts = rec.meta_json("fleet.counts")["written"]
+    assert counts["/vessel/1/truth"] == 150 and counts["/vessel/4/control"] == 150
+    # written counts are what is in the file, per topic
+    assert {t: len(m) for t, m in rec.messages.items()} == counts
+
+
+def _validate_all(rec) -> int:
+    """Every message of every channel against its schema; returns the number checked."""
+    import jsonschema
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    checked = 0
+    for topic, msgs in rec.messages.items():
+        name, enc, data = rec.schemas[topic]
+        if enc == "jsonschema":
+            v = jsonschema.Draft202012Validator(json.loads(data))
+            for _, m in msgs:
+                v.validate(json.loads(m))
+                checked += 1
+        else:
+            assert enc == "protobuf" and name.startswith("foxglove."), (topic, name, enc)
+            fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+            pool = descriptor_pool.DescriptorPool()
+            for fd in fds.file:
+                pool.Add(fd)
+            cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+            for _, m in msgs:
+                cls.FromString(m)
+                checked += 1
+    return checked
+
+
+def test_every_channel_validates_with_its_schema(sim_recording):
+    from fleet.recording import read_recording
+
+    rec = read_recording(sim_recording[0])
+    assert {"/vessel/1/tf", "/scene", "/vessel/1/truth", "/vessel/1/control", "/vessel/1/signals"} <= set(rec.messages)
+    assert _validate_all(rec) == sum(len(m) for m in rec.messages.values())
+
+
+def test_foxglove_channel_is_the_sdks_schema(sim_recording):
+    import foxglove
+    from foxglove.channels import FrameTransformChannel, SceneEntityChannel
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    from fleet.recording import quaternion_zyx, read_recording
+
+    rec = read_recording(sim_recording[0])
+    ctx = foxglove.Context()
+    for topic, cls in (("/vessel/2/tf", FrameTransformChannel), ("/scene", SceneEntityChannel)):
+        sdk = cls("/x" + topic, context=ctx).schema()
+        assert rec.schemas[topic] == (sdk.name, sdk.encoding, bytes(sdk.data))
+    # the transform is the vessel's recorded pose (translation; quaternion of R_zyx)
+    name, _, data = rec.schemas["/vessel/2/tf"]
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(data).file:
+        pool.Add(fd)
+    ft = message_factory.GetMessageClass(pool.FindMessageTypeByName(name)).FromString(rec.messages["/vessel/2/tf"][5][1])
+    ns = rec.messages["/vessel/2/tf"][5][0]
+    truth = {m["step"]: m for m in rec.json("/vessel/2/truth")}
+    eta = truth[round(ns / 1e9 * 100)]["eta"]
+    assert (ft.parent_frame_id, ft.child_frame_id) == ("world", "vessel2")
+    assert [ft.translation.x, ft.translation.y, ft.translation.z] == eta[:3]
+    q = quaternion_zyx(phi=eta[3], theta=eta[4], psi=eta[5])
+    assert np.allclose([ft.rotation.x, ft.rotation.y, ft.rotation.z, ft.rotation.w], q, atol=1e-15)
+    assert ft.timestamp.seconds * 10**9 + ft.timestamp.nanos == ns
+
+
+def test_quaternion_matches_rotation_matrix():
+    from fleet.kinematics import rotation_zyx
+    from fleet.recording import quaternion_zyx
+
+    rng = np.random.default_rng(3)
+    for phi, th, psi in rng.uniform(-1.4, 1.4, size=(20, 3)):
+        x, y, z, w = quaternion_zyx(phi=phi, theta=th, psi=psi)
+        r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        assert np.allclose(r, rotation_zyx(phi, th, psi), atol=1e-12)
+
+
+def test_export_csv(sim_recording, tmp_path):
+    r = _fleet("export", str(sim_recording[0]), "--csv", str(tmp_path / "csv"))
+    assert r.returncode == 0, r.stderr
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "csv" / "vessel_3_truth.csv")))
+    assert len(rows) == 150
+    assert rows[0]["step"] == "0" and "eta[5]" in rows[0] and "nu[0]" in rows[0]
+    assert {p.name for p in (tmp_path / "csv").iterdir()} >= {"vessel_1_signals.csv", "vessel_4_control.csv"}
+
+
+# --------------------------------------------------------------------------------------- bad files
+
+
+def _one_line_error(r: subprocess.CompletedProcess, *words: str) -> None:
+    assert r.returncode == 1, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_truncated_file_is_one_line_error_and_partial_reads(sim_recording, tmp_path):
+    data = sim_recording[0].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    for cmd in (["report", str(cut), "--out", str(tmp_path / "r")], ["export", str(cut), "--csv", str(tmp_path / "c")]):
+        _one_line_error(_fleet(*cmd), "truncated", "--partial")
+    from fleet.recording import read_recording
+
+    rec = read_recording(cut, partial=True)
+    assert not rec.complete and rec.chunks >= 1
+    steps = [m["step"] for m in rec.json("/vessel/1/truth")]
+    assert steps == list(range(len(steps))) and 0 < len(steps) < 150
+    r = _fleet("report", str(cut), "--out", str(tmp_path / "rp"), "--partial", "--no-figures", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["sim_s"] == pytest.approx(min(
+        len(m) for t, m in rec.messages.items() if t.endswith("/truth")) / 100)
+
+
+def test_corrupt_and_foreign_files_are_one_line_errors(sim_recording, tmp_path):
+    data = bytearray(sim_recording[0].read_bytes())
+    bad = tmp_path / "bad.mcap"
+    mid = len(data) // 2
+    data[mid:mid + 64] = bytes(64)  # zeroed bytes inside a chunk: its CRC / compression fails
+    bad.write_bytes(bytes(data))
+    _one_line_error(_fleet("report", str(bad), "--out", str(tmp_path / "r")), str(bad))
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all" * 10)
+    _one_line_error(_fleet("report", str(junk), "--out", str(tmp_path / "r")), "not an MCAP file")
+    _one_line_error(_fleet("report", str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "r")), "cannot read")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    _one_line_error(_fleet("export", str(empty), "--csv", str(tmp_path / "c")), "not an MCAP file")
+
+
+def test_foreign_mcap_is_refused(tmp_path):
+    import foxglove
+
+    from fleet.recording import RecordingError, read_recording
+
+    f = tmp_path / "other.mcap"
+    ctx = foxglove.Context()
+    with foxglove.open_mcap(str(f), context=ctx):
+        foxglove.Channel("/x", context=ctx).log({"a": 1})
+    with pytest.raises(RecordingError, match="not a fleet recording"):
+        read_recording(f)
+
+
+# --------------------------------------------------------------------------------------- recorder path
+
+
+def test_recorder_message_path_reports_engine_metrics(tmp_path):
+    """The wire messages of a lockstep fleet (states, controls, telemetry, link stats, poses), as
+    fleet record receives them, give the engine's metrics; the counts see every step."""
+    from fleet import keys, wire
+    from fleet.cli import run_spec_from_args
+    from fleet.engine import simulate
+    from fleet.metrics import metrics_of
+    from fleet.record_node import Recorder
+    from fleet.recording import RecordingWriter, options_of, read_recording, run_meta
+    from fleet.report import assemble, metrics_of_recording
+
+    ns = type("A", (), {"scenario": str(PAPER), "controller": "blc", "case": "nominal", "reference": None,
+                        "t_end": 1.0, "control_rate": 100.0, "seed": None})
+    run = run_spec_from_args(ns)
+    res = simulate(run)
+    sim = metrics_of(res, run)
+    meta = run_meta(source="record", scenario_path=str(PAPER), scenario_text=PAPER.read_text(),
+                    options=options_of(run, netem=None, mode="lockstep"), argv=["test"], run_id="unit")
+    f = tmp_path / "x.mcap"
+    w = RecordingWriter(f, n=run.n, run_meta=meta)
+    rec = Recorder(w, run_id="unit", n=run.n, run=run)
+    rec.on_message("fleet/unit/vessel/1/state", b"\x00garbage")  # malformed: counted, not written
+    for k in range(res.steps):
+        t = k * run.h
+        for i in range(run.n):
+            v = i + 1
+            st = wire.VesselState(vessel=v, step=k, t=t, eta=wire.vec(res.eta[k, i]), nu=wire.vec(res.nu[k, i]),
+                                  eta_meas=wire.vec(res.eta[k, i]), nu_meas=wire.vec(res.nu[k, i]), wall=1000.0 + t)
+            rec.on_message(keys.plant_state(run="unit", vessel=v), wire.encode(st))
+        for i in range(run.n):
+            v = i + 1
+            pose = wire.Pose(src=v, step=k, t=t, seq=k, eta=wire.vec(res.eta[k, i]), nu=wire.vec(res.nu[k, i]))
+            rec.on_message(keys.pose_tx(run="unit", vessel=v), wire.encode(pose))
+            rec.on_message(keys.pose_rx(run="unit", vessel=v), wire.encode(wire.PoseBundle(dst=v, step=k, t=t)))
+            c = wire.Control(vessel=v, step=k, t=t, tau=wire.vec(res.tau[k, i]), v_hat=wire.vec(res.v_hat[k, i]))
+            rec.on_message(keys.control(run="unit", vessel=v), wire.encode(c))
+        if k % 5 == 0:
+            ls = wire.LinkStatsMsg(step=k, t=t, links={"1->2": wire.LinkStat(sent=k + 1, delivered=k)})
+            rec.on_message(keys.link_stats(run="unit"), wire.encode(ls))
+    rec.on_liveliness("fleet/unit/alive/agent/1", False)
+    counts = rec.counts()
+    w.close(result={"wall_s": res.wall_s}, counts=counts)
+    assert counts["dropped"] == {"fleet/unit/vessel/1/state": 1}
+    for key, c in counts["per_step"].items():
+        assert (c["received"], c["published"], c["missing"], c["gaps"]) == (100, 100, 0, 0), key
+    r = read_recording(f)
+    got = metrics_of_recording(assemble(r))
+    assert {k: got[k] for k in METRIC_KEYS} == {k: sim[k] for k in METRIC_KEYS}
+    links = r.json("/links")
+    assert links[-1]["links"][0]["delivered_ratio"] == 95 / 96
+    assert r.json("/events/liveliness") == [{"key": "fleet/unit/alive/agent/1", "role": "agent", "ident": "1",
+                                            "alive": False, "wall": r.json("/events/liveliness")[0]["wall"]}]
+    assert len(r.messages["/raw/vessel/3/tx"]) == 100
+    assert _validate_all(r) == sum(len(m) for m in r.messages.values())
+    assert len(r.messages["/scene"]) == 50  # VISUAL_HZ 50 at 100 Hz: every other step
