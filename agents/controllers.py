@@ -83,7 +83,7 @@ def initial_state(*, theta0: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _agent_step(
+def agent_step(
     state: np.ndarray,
     gains: np.ndarray,
     eta: np.ndarray,
@@ -96,6 +96,14 @@ def _agent_step(
     ref: np.ndarray,
     h: float,
 ) -> tuple:
+    """Advance ONE agent by one control sample of h seconds (what `controller_step` runs per agent).
+
+    state (STATE_SIZE,), gains (GAIN_SIZE,); eta, nu (6,): its own measurement (m, rad, m/s, rad/s);
+    known_eta, known_nu (M x 6), weights (M,), delta (M x 6): what it has of M vessels (full rows of
+    N, or only its neighbours, in increasing index: the sum skips a_ij = 0 either way, so both give
+    the same bits); b_i; ref (3 x 6): eta_i^d, its first and second derivatives.
+    Returns (new_state, tau (6,) N / N m, diag (DIAG_SIZE,)).
+    """
     s = state.copy()
     l_gain = gains[0:6]
     p_gain = gains[6:12]
@@ -181,7 +189,7 @@ def controller_step(
     tau = np.empty((n, 6))
     diag = np.empty((n, DIAG_SIZE))
     for i in range(n):
-        s, t_i, d_i = _agent_step(
+        s, t_i, d_i = agent_step(
             state[i], gains[i], eta[i], nu[i], known_eta[i], known_nu[i], weights[i], delta[i], b[i], ref[i], h
         )
         new_state[i] = s

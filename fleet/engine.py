@@ -6,8 +6,13 @@ plant integrates RK4 with tau held over [t_k, t_k+1). The agents' and the plant'
 compiled code the emulator's nodes run, so the two agree bit for bit.
 
 Two paths with identical arithmetic:
-- ideal links and no stale-neighbour policy: the whole loop is compiled (`_run_ideal`), in chunks;
-- a link model or a stale policy: a Python loop per sample around the same compiled steps.
+- compiled (`_run_loop`, in chunks): ideal links, or a `LinkBus` (or `fleet.sweep.ScheduledLinks`)
+  of non-acoustic links, with any stale policy. The links' sends run in compiled code too
+  (`fleet.linkplan`, `netem.kernel`): per link and sample, the newest pose delivered; the loop keeps
+  the measurements sent and reads each agent's neighbours from them (neighbour lists: no N x N work);
+- per sample in Python (`_run_stepwise`): acoustic links (their loss follows the true positions) and
+  any other links object; it is also the reference the compiled path is tested against
+  (`simulate(..., compiled=False)`).
 """
 
 from __future__ import annotations
@@ -19,8 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from agents.controllers import controller_step
+from agents.controllers import agent_step, controller_step
 from agents.neighbours import NeighbourTable, StalePolicy
+from fleet.kinematics import eta_dot
+from fleet.linkplan import compile_links
 from fleet.reference import pack, reference_eval
 from fleet.scenario import RunSpec
 from plant.integrate import rk4_hold, saturate
@@ -106,40 +113,98 @@ def check_divergence(x: np.ndarray, tau: np.ndarray, ref: np.ndarray, limit: flo
     return False
 
 
+POLICY_CODE = {"hold": 0, "predict": 1, "drop": 2}
+#: neighbour-list link codes besides a link's index: heard every sample (ideal), never heard
+IDEAL_LINK, NO_LINK = -2, -1
+
+
 @njit(cache=True)
-def _run_ideal(
-    k0, k1, h, substeps, x, state, gains, noise, traj, offsets, weights, delta, b,
-    m_diag, d_diag, restoring, tau_max, dist, current, rec_eta, rec_nu, rec_tau, rec_e, rec_z, rec_vhat,
-    rec_vartheta, rec_theta, rec_etad, record_theta,
+def _neighbour_view(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, kind, timeout):
+    """Agent i's (known_eta, known_nu, weights) over its neighbour list at sample k (t = k h s): the
+    pose each link delivered last (NeighbourTable semantics) under agent i's stale policy."""
+    deg = ptr[i + 1] - ptr[i]
+    ke = np.zeros((deg, 6))
+    kn = np.zeros((deg, 6))
+    w = np.zeros(deg)
+    for c in range(deg):
+        q = ptr[i] + c
+        lk = link[q]
+        s = k if lk == IDEAL_LINK else (-1 if lk == NO_LINK else newest[lk, k])
+        if s < 0:  # never heard: left out (a_ij -> 0)
+            continue
+        row = mhist[s if hist else 0, idx[q]]
+        ke[c] = row[:6]
+        kn[c] = row[6:]
+        w[c] = wts[q]
+        if kind != 0:
+            age = t - s * h
+            if kind == 1 and age > 0.0 and wts[q] > 0:
+                ke[c] = row[:6] + age * eta_dot(row[:6], row[6:])
+            elif kind == 2 and age > timeout:
+                w[c] = 0.0
+    return ke, kn, w
+
+
+@njit(cache=True)
+def _run_loop(
+    k0, k1, h, substeps, x, state, gains, noise, traj, offsets, b, m_diag, d_diag, restoring, tau_max, dist,
+    current, ptr, idx, wts, link, dlt, newest, mhist, kinds, timeouts, rec_eta, rec_nu, rec_tau, rec_e, rec_z,
+    rec_vhat, rec_vartheta, rec_theta, rec_etad, record_theta,
 ):
+    """Samples k0..k1-1 of the closed loop, compiled; returns (k of divergence or -1, x, state).
+
+    Neighbours as lists (ptr/idx/wts/link/dlt: CSR over a_ij != 0, increasing j, the same order and
+    skips as `consensus_error` over full rows); mhist (steps or 1, N, 12) the measurements sent."""
     n = x.shape[0]
-    known_eta = np.empty((n, n, 6))
-    known_nu = np.empty((n, n, 6))
+    hist = mhist.shape[0] > 1
     for k in range(k0, k1):
         t = k * h
         meas = measure(x, noise[k - k0])
+        mhist[k if hist else 0] = meas
         ref = reference_all(traj, offsets, t)
+        tau = np.empty((n, 6))
         for i in range(n):
-            for j in range(n):
-                known_eta[i, j] = meas[j, :6]
-                known_nu[i, j] = meas[j, 6:]
-        state, tau, diag = controller_step(
-            state, gains, meas[:, :6].copy(), meas[:, 6:].copy(), known_eta, known_nu, weights, delta, b, ref, h
-        )
+            ke, kn, w = _neighbour_view(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, kinds[i], timeouts[i])
+            s_i, tau_i, d_i = agent_step(state[i], gains[i], meas[i, :6].copy(), meas[i, 6:].copy(), ke, kn, w,
+                                         dlt[ptr[i]:ptr[i + 1]], b[i], ref[i], h)
+            state[i] = s_i
+            tau[i] = tau_i
+            rec_e[k, i] = d_i[0:6]
+            rec_z[k, i] = d_i[6:12]
         rec_eta[k] = x[:, :6]
         rec_nu[k] = x[:, 6:]
         rec_tau[k] = tau
-        rec_e[k] = diag[:, 0:6]
-        rec_z[k] = diag[:, 6:12]
         rec_vhat[k] = state[:, 0:6]
         rec_vartheta[k] = state[:, 30:36]
         rec_etad[k] = ref[:, 0]
         if record_theta:
             rec_theta[k] = state[:, 6:30]
-        if check_divergence(x, tau, ref, 1e4):
+        if check_divergence(x, tau, ref, DIVERGENCE_LIMIT):
             return k, x, state
         x = rk4_hold(t, x, saturate(tau, tau_max), h / substeps, substeps, m_diag, d_diag, restoring, dist, current)
     return -1, x, state
+
+
+def _neighbour_lists(adjacency: np.ndarray, delta: np.ndarray, *, plan, stale: bool):
+    """CSR lists of every agent's neighbours (a_ij != 0): ptr, j, a_ij, link code, Delta_ij rows."""
+    n = adjacency.shape[0]
+    ptr, idx, wts, link, dlt = [0], [], [], [], []
+    for i in range(n):
+        for j in range(n):
+            a = float(adjacency[i, j])
+            if a == 0.0:
+                continue
+            if plan is not None:
+                code = plan.index.get((j, i), NO_LINK)
+            else:  # ideal links: heard every sample (with a stale policy, as its tables: a_ij > 0 only)
+                code = IDEAL_LINK if (not stale or a > 0) else NO_LINK
+            idx.append(j)
+            wts.append(a)
+            link.append(code)
+            dlt.append(delta[i, j])
+        ptr.append(len(idx))
+    return (np.array(ptr, np.int64), np.array(idx, np.int64), np.array(wts, float), np.array(link, np.int64),
+            np.array(dlt, float).reshape(len(idx), 6))
 
 
 def simulate(
@@ -149,6 +214,7 @@ def simulate(
     stale: StalePolicy | None = None,
     record_theta: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    compiled: bool = True,
 ) -> SimResult:
     """Run `run` to its end (or to divergence) in this process.
 
@@ -156,6 +222,8 @@ def simulate(
     semantics, see `fleet.linkbus.LinkBus`) carrying poses in sim time; None = ideal links.
     stale: what agents do with stale neighbours (None = use the latest value, as with ideal links).
     progress(k, steps) is called between chunks.
+    compiled: False forces the per-sample Python path (the reference the compiled one is tested
+    against); True (default) compiles everything but acoustic links and unknown link objects.
     """
     n, steps, h = run.n, run.steps, run.h
     sc = run.scenario
@@ -170,13 +238,27 @@ def simulate(
     t0 = time.perf_counter()
     stop = -1
     link_stats = None
-    if links is None and stale is None:
-        for k0 in range(0, steps, CHUNK):
+    plan = None
+    if links is not None and compiled:
+        plan = compile_links(links, steps=steps, h=h)
+    if (links is None or plan is not None) and compiled:
+        ptr, idx, wts, code, dlt = _neighbour_lists(weights, sc.delta, plan=plan, stale=stale is not None)
+        policy = stale if stale is not None else StalePolicy.latest(n=n)
+        kinds = np.array([POLICY_CODE.get(policy.for_agent(i).kind, 0) for i in range(n)], np.int64)
+        timeouts = np.array([float(policy.for_agent(i).timeout) for i in range(n)])
+        newest = plan.newest if plan is not None else np.full((0, 1), -1, np.int64)
+        mhist = np.empty((steps if plan is not None else 1, n, 12))
+        k0 = 0
+        while k0 < steps:
             k1 = min(steps, k0 + CHUNK)
+            if plan is not None:
+                k1 = min(k1, max(k0 + 1, plan.next_update(k0 + 1)))
+                plan.advance(k0=k0, k1=k1)
             noise = draw_fleet(noises, rows=k1 - k0)
-            stop, x, state = _run_ideal(
-                k0, k1, h, run.substeps, x, state, run.gains, noise, traj, run.offsets, weights, sc.delta, b,
+            stop, x, state = _run_loop(
+                k0, k1, h, run.substeps, x, state, run.gains, noise, traj, run.offsets, b,
                 p.m_diag, p.d_diag, p.restoring, p.tau_max, run.dist, run.current,
+                ptr, idx, wts, code, dlt, newest, mhist, kinds, timeouts,
                 rec["eta"], rec["nu"], rec["tau"], rec["e"], rec["z"], rec["v_hat"], rec["vartheta"],
                 rec["theta"], rec["eta_d"], record_theta,
             )
@@ -184,6 +266,9 @@ def simulate(
                 progress(k1 if stop < 0 else stop + 1, steps)
             if stop >= 0:
                 break
+            k0 = k1
+        if plan is not None:
+            link_stats = plan.stats(last=steps - 1 if stop < 0 else stop)
     else:
         stop, link_stats = _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, links, stale, progress)
     wall = time.perf_counter() - t0
