@@ -146,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--print", action="store_true", dest="print_only",
                    help="with --hosts: print the command to run on each host and exit")
     p.add_argument("--start-timeout", type=positive_seconds, default=120.0)
+    p.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="record the run to an MCAP file (a recorder node, started before the others)")
     p.add_argument("--keep-logs", action="store_true",
                    help="keep the node-log folder (fleet-<run>-* in the temp directory) after a successful run "
                         "(a failed run always keeps it)")
@@ -248,6 +250,17 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 print(f"fleet run: the {name} did not start:\n{router.tail()}", file=sys.stderr)
                 return 1
         mon = Monitor(mon_endpoint, rid)
+        recorder = None
+        if args.record:  # subscribed before any node starts, so it misses no step; in no barrier
+            from fleet.record_node import recorder_argv, wait_recorder
+
+            rec_argv = recorder_argv(py=py, file=args.record, node_args=common, endpoint=endpoint,
+                                     plant_result=str(result))
+            recorder = Child("recorder", rec_argv, logdir)
+            children.append(recorder)
+            if not wait_recorder(mon.live, recorder.proc, timeout=args.start_timeout):
+                print(f"fleet run: the recorder did not start:\n{recorder.tail()}", file=sys.stderr)
+                return 1
         for name, argv in nodes:
             children.append(Child(name, argv, logdir))
         plant = children[-1]
@@ -258,7 +271,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         while not stop.is_set():
             for c in children:
                 if c.proc.poll() is not None and (c is not plant or not ready):
-                    if c.name.startswith("agent") and ready:
+                    if (c.name.startswith("agent") or c is recorder) and ready:
                         continue
                     if c is plant and c.proc.returncode == 0 and ready:
                         break
@@ -304,6 +317,12 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 break
             time.sleep(0.02)
         mon.poll()
+        if recorder is not None:  # it writes its backlog and finalises the file
+            from fleet.record_node import stop_recorder
+
+            if stop_recorder(recorder.proc) != 0:
+                print(f"fleet run: the recorder failed; {args.record} may be partial:\n{recorder.tail()}",
+                      file=sys.stderr)
         if result.exists():
             report = _report(run, result, mon, children, args.mode)
             if args.trace:
