@@ -22,7 +22,6 @@ per other key the messages received; malformed messages dropped per reason.
 from __future__ import annotations
 
 import argparse
-import json
 import queue
 import sys
 import time

@@ -150,7 +150,8 @@ def test_export_csv(sim_recording, tmp_path):
     assert r.returncode == 0, r.stderr
     import csv
 
-    rows = list(csv.DictReader(open(tmp_path / "csv" / "vessel_3_truth.csv")))
+    with open(tmp_path / "csv" / "vessel_3_truth.csv") as fh:
+        rows = list(csv.DictReader(fh))
     assert len(rows) == 150
     assert rows[0]["step"] == "0" and "eta[5]" in rows[0] and "nu[0]" in rows[0]
     assert {p.name for p in (tmp_path / "csv").iterdir()} >= {"vessel_1_signals.csv", "vessel_4_control.csv"}
