@@ -283,9 +283,14 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         counts = rec.counts()
         writer.close(result=_result(rec, args.plant_result), counts=counts)
+    import resource
+
     lost = sum(c["missing"] for c in counts["per_step"].values())
-    print(f"fleet record: {args.file} written; per-step messages missing: {lost}; "
-          f"malformed dropped: {sum(counts['dropped'].values())}", file=sys.stderr)
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    size = Path(args.file).stat().st_size if Path(args.file).exists() else 0
+    print(f"fleet record: {args.file} written ({size} bytes, {sum(writer.counts.values())} messages); per-step "
+          f"messages missing: {lost}; malformed dropped: {sum(counts['dropped'].values())}; "
+          f"cpu {ru.ru_utime + ru.ru_stime:.3f} s, max rss {ru.ru_maxrss} KiB", file=sys.stderr)
     return 0
 
 
