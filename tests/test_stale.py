@@ -59,7 +59,10 @@ class RecordingTable(NeighbourTable):
 
 
 def simulate_with(sc, *, policy: str, netem: str, schedule=(), t_end: float, controller: str = "blc",
-                  timeout: float = 0.5, case: str = "nominal"):
+                  timeout: float = 0.5, case: str = "nominal", compiled: bool | None = None):
+    """compiled None: the compiled engine, or its per-sample reference path while the `recorded`
+    fixture logs the NeighbourTable views (only that path has tables to log)."""
+    import fleet.engine
     from fleet.engine import simulate
     from fleet.linkbus import LinkBus
     from fleet.metrics import metrics_of
@@ -70,7 +73,10 @@ def simulate_with(sc, *, policy: str, netem: str, schedule=(), t_end: float, con
     run = configure(sc, controller=controller, case=case, t_end=t_end, control_hz=HZ)
     bus = LinkBus(spec=parse_netem_spec(netem), n=run.n, adjacency=sc.adjacency, seed=run.seed)
     links = ScheduledLinks(bus, list(schedule))
-    res = simulate(run, links=links, stale=StalePolicy.from_table(policy=policy, timeout=timeout), record_theta=False)
+    if compiled is None:
+        compiled = fleet.engine.NeighbourTable is NeighbourTable
+    res = simulate(run, links=links, stale=StalePolicy.from_table(policy=policy, timeout=timeout), record_theta=False,
+                   compiled=compiled)
     assert [a[2] for a in links.applied] == [s[1] for s in schedule]
     return run, res, metrics_of(res, run)
 
@@ -205,3 +211,16 @@ def test_agent_with_b_zero_losing_every_neighbour_goes_open_loop():
     err2 = tracking_error(res2)
     assert err2[k_at(11.9), 2] > 1.0
     assert err2[-1].max() < 0.5
+
+
+@pytest.mark.parametrize("policy", ["hold", "predict", "drop"])
+def test_compiled_engine_equals_reference_through_cuts(policy):
+    """The compiled engine (links and stale policies compiled) equals the per-sample Python path bit
+    for bit through timed cuts and lifts, link statistics included."""
+    sc = scenario()
+    sched = [(CUT_T, "2<->3: cut"), (LIFT_T, f"*: delay {DELAY * 1000:g}ms loss 5%"), (9.0, "1->2: delay 40ms 10ms")]
+    got = [simulate_with(sc, policy=policy, netem=f"delay {DELAY * 1000:g}ms", schedule=sched, t_end=10.0,
+                         timeout=0.2, case="noise", compiled=c)[1] for c in (True, False)]
+    for name in ("eta", "nu", "tau", "e", "z", "v_hat", "vartheta"):
+        assert np.array_equal(getattr(got[0], name), getattr(got[1], name)), name
+    assert got[0].links == got[1].links
