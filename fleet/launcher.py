@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import numpy as np
 
 from fleet.cli import add_run_options, run_spec_from_args
 from fleet.hosts import HostsError, load_hosts, plan_run
-from fleet.nodeutil import die_with_parent
+from fleet.nodeutil import StopFlag, child_env, die_with_parent
 from fleet.options import pace_value, port_value, positive_seconds, rate_hz, run_id
 from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
@@ -40,7 +39,7 @@ class Child:
         self.log_path = logdir / f"{name}.log"
         self.log = open(self.log_path, "wb")
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name.startswith("router") else self.log,
-                                     stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True,
+                                     stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True, env=child_env(),
                                      preexec_fn=die_with_parent())  # a killed launcher leaks nothing
 
     def tail(self, lines: int = 15) -> str:
@@ -231,12 +230,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                  + [("plant", py + ["plant"] + common + conn + ["--result", str(result)])])
         mon_endpoint = endpoint
     children: list[Child] = []
-    stop = threading.Event()
-
-    def _on_signal(signum, frame):  # noqa: ARG001
-        stop.set()
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    stop = StopFlag()  # SIGTERM/SIGINT; safe against repeated signals
     mon = None
     code = 0
     tty = sys.stderr.isatty()
@@ -341,8 +335,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         if mon is not None:
             mon.close()
         _stop_all(children)
-        for s, h in old.items():
-            signal.signal(s, h)
+        stop.restore()
 
 
 def run_status(report: dict, *, interrupted: bool) -> str:

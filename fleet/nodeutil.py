@@ -20,6 +20,23 @@ from fleet.session import add_zenoh_args
 
 
 PR_SET_PDEATHSIG = 1
+LAUNCHER_ENV = "FLEET_LAUNCHER_PID"  # set by a launcher for its nodes: their parent's pid
+PARENT_POLL_S = 0.5  # how often a node started by a launcher checks that its launcher still lives
+
+
+def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment for a node this process launches: ``env`` (default: ours) plus
+    ``FLEET_LAUNCHER_PID``, so the node's :class:`StopFlag` stops it when it is orphaned."""
+    out = dict(os.environ if env is None else env)
+    out[LAUNCHER_ENV] = str(os.getpid())
+    return out
+
+
+def launcher_gone() -> bool:
+    """True when this process was started by a launcher (``FLEET_LAUNCHER_PID``) that is no longer
+    its parent (the launcher died and the process was re-parented)."""
+    pid = os.environ.get(LAUNCHER_ENV, "")
+    return pid.isdigit() and os.getppid() != int(pid)
 
 
 def die_with_parent(sig: int = signal.SIGTERM):
@@ -63,22 +80,74 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
 
 
 class StopFlag:
-    """Set by SIGTERM or SIGINT (children started from a non-interactive shell ignore SIGINT, so
-    launchers stop nodes with SIGTERM)."""
+    """An event that SIGTERM/SIGINT set, safe however many signals arrive (children started from a
+    non-interactive shell ignore SIGINT, so launchers stop nodes with SIGTERM).
 
-    def __init__(self) -> None:
+    The handler takes no lock: it only writes a byte to a pipe, and a watcher thread sets the event.
+    (A handler that calls ``threading.Event.set`` deadlocks when a second signal arrives while the
+    first handler holds the event's lock, and a killed launcher sends several: the kernel sends
+    the parent-death signal each time one of the dead launcher's threads exits.)
+
+    A second, independent guard: a process started by a launcher (``FLEET_LAUNCHER_PID`` in its
+    environment, see :func:`child_env`) stops within ``PARENT_POLL_S`` of being orphaned, should
+    the kernel's parent-death signal not come (it is a per-thread setting, and a run in CI once
+    lost it for one node).
+
+    Event-like: ``set()``, ``is_set()``, ``wait(timeout)``, ``bool(flag)``. ``install=False`` makes
+    a plain event (for use off the main thread); ``restore()`` puts the previous handlers back.
+    """
+
+    def __init__(self, *, signals: tuple[int, ...] = (signal.SIGTERM, signal.SIGINT), install: bool = True) -> None:
         self.event = threading.Event()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, self._handler)
+        self.signum: int | None = None
+        self._old: dict[int, object] = {}
+        if not install or threading.current_thread() is not threading.main_thread():
+            return
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._w, False)
+        threading.Thread(target=self._watch, name="stop-signal", daemon=True).start()
+        for sig in signals:
+            self._old[sig] = signal.signal(sig, self._handler)
 
-    def _handler(self, signum, frame) -> None:  # noqa: ARG002
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002 - async-signal context: no locks
+        self.signum = signum
+        try:
+            os.write(self._w, b"!")
+        except OSError:  # pipe full (a storm of signals): one byte in it is enough
+            pass
+
+    def _watch(self) -> None:
+        import select
+
+        watch_parent = LAUNCHER_ENV in os.environ
+        while True:
+            try:
+                ready, _, _ = select.select([self._r], [], [], PARENT_POLL_S if watch_parent else None)
+                if ready and os.read(self._r, 64):
+                    self.event.set()
+                elif watch_parent and launcher_gone():
+                    self.signum = 0
+                    self.event.set()
+            except OSError:
+                return
+
+    def set(self) -> None:
         self.event.set()
+
+    def is_set(self) -> bool:
+        return self.event.is_set()
 
     def __bool__(self) -> bool:
         return self.event.is_set()
 
-    def wait(self, timeout: float) -> bool:
+    def wait(self, timeout: float | None = None) -> bool:
         return self.event.wait(timeout)
+
+    def restore(self) -> None:
+        """Put back the signal handlers that were there before (main thread only)."""
+        for sig, h in self._old.items():
+            signal.signal(sig, h if h is not None else signal.SIG_DFL)
+        self._old = {}
 
 
 class LiveSet:

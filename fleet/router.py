@@ -11,12 +11,14 @@ With ``--run RUN`` it declares the liveliness token ``fleet/RUN/alive/router/0``
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import signal
 import sys
 from collections.abc import Sequence
 
 from fleet import keys
+from fleet.nodeutil import LAUNCHER_ENV, PARENT_POLL_S, launcher_gone
 from fleet.session import (
     DEFAULT_ROUTER_PORT,
     add_zenoh_args,
@@ -92,7 +94,11 @@ def main(argv: list[str] | None = None) -> int:
             if args.run is not None:
                 session.liveliness().declare_token(keys.liveliness(run=args.run, role="router", ident=0))
             print(f"router listening on {' '.join(listen)}", flush=True)
-            signal.sigwait(_STOP_SIGNALS)
+            if LAUNCHER_ENV in os.environ:  # started by a launcher: also end when orphaned
+                while signal.sigtimedwait(_STOP_SIGNALS, PARENT_POLL_S) is None and not launcher_gone():
+                    pass
+            else:
+                signal.sigwait(_STOP_SIGNALS)
         finally:
             cm.__exit__(None, None, None)
     finally:

@@ -109,7 +109,7 @@ class PlantNode:
                     nz.sigma[:] = sig
                     nz.enabled = sig > 0
         elif cmd.name == "stop":
-            self.stop.event.set()
+            self.stop.set()
 
     def _update_dead(self) -> set[int]:
         alive = self.live.agents()

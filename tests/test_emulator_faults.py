@@ -202,8 +202,12 @@ def test_sigkill_of_the_launcher_leaks_nothing(tmp_path):
         fr.proc.send_signal(signal.SIGKILL)
         fr.proc.wait(timeout=30)
         # each node's own SIGTERM handling is the bound: ~10 ms quiet here; 30 s is a hang guard
-        wait_until(lambda: not [p for p in map(_proc, pids) if p is not None], timeout=30.0,
-                   what="every node to end after its launcher's SIGKILL")
+        try:
+            wait_until(lambda: not [p for p in map(_proc, pids) if p is not None], timeout=30.0,
+                       what="every node to end after its launcher's SIGKILL")
+        except TimeoutError:
+            left = [(p.pid, " ".join(p.cmdline()[2:4]), p.status()) for p in map(_proc, pids) if p is not None]
+            raise AssertionError(f"nodes still running 30 s after the launcher's SIGKILL: {left}") from None
         dt = time.monotonic() - t0
         print(f"\nnodes gone {1e3 * dt:.0f} ms after the launcher's SIGKILL")
         assert procs_with(fr.run_id) == []

@@ -26,7 +26,6 @@ import argparse
 import json
 import math
 import queue
-import signal
 import sys
 import threading
 import time
@@ -38,6 +37,7 @@ import numpy as np
 
 from fleet import keys, wire
 from fleet.formation import shape_error, slot_offsets, undirected_edges
+from fleet.nodeutil import StopFlag
 from fleet.options import port_value, rate_hz
 from fleet.session import add_zenoh_args, config_from_args, declare_lockstep_publisher, open_session
 from viewer import validate as V
@@ -901,11 +901,8 @@ def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, r
     """Open the session and the web server (unless ``server`` is given: a started
     ``viser.ViserServer``, which is then stopped here too), loop until SIGTERM/SIGINT (or
     ``stop``), clean up."""
-    stop = stop or threading.Event()
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for s in (signal.SIGTERM, signal.SIGINT):
-            old[s] = signal.signal(s, lambda *_: stop.set())
+    own = stop is None
+    stop = stop if stop is not None else StopFlag()  # SIGTERM/SIGINT (main thread); safe against repeats
     cm = None
     try:
         try:
@@ -944,8 +941,8 @@ def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, r
                     pass
             cm.__exit__(None, None, None)
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+        if own:
+            stop.restore()
     return 0
 
 

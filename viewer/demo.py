@@ -28,7 +28,7 @@ import threading
 import time
 from pathlib import Path
 
-from fleet.nodeutil import die_with_parent
+from fleet.nodeutil import StopFlag, child_env, die_with_parent
 from fleet.options import pace_value, port_value, positive_seconds, rate_hz
 from fleet.session import free_tcp_port, make_config
 
@@ -71,7 +71,7 @@ class FleetChild:
         self.argv = argv
         self.p = subprocess.Popen(
             argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            bufsize=1, start_new_session=True, cwd=str(ROOT), preexec_fn=die_with_parent(),
+            bufsize=1, start_new_session=True, cwd=str(ROOT), env=child_env(), preexec_fn=die_with_parent(),
         )
         self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.err_tail: list[str] = []
@@ -156,8 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001
         print(f"fleet demo: cannot start the web server on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 1
-    stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    stop = StopFlag()  # SIGTERM/SIGINT; safe against repeated signals
     print(f"fleet demo: starting the fleet ({Path(args.scenario).name}, {args.controller}, "
           f"reference {args.reference}) on router {endpoint} ...", flush=True)
     child = FleetChild(fleet_argv)
@@ -193,8 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         if watch.died:  # type: ignore[attr-defined]
             rc = 1
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+        stop.restore()
         try:
             server.stop()  # (run_viewer stops it too; a second stop is harmless)
         except Exception:  # noqa: BLE001
