@@ -14,9 +14,11 @@ closed every FLUSH_S (1 s) of wall time or CHUNK_BYTES of records, whichever com
 
 Counts (metadata ``fleet.counts``): per key of the every-step kinds (state, tau, tx, rx) the steps
 received against the steps published, from the messages' own step numbers (a fleet publishes each
-of them once per control step from step 0: published = last step + 1, missing = published -
-received, gaps = the missing ones after the first step received, i.e. not counting a late start);
-per other key the messages received; malformed messages dropped per reason.
+of them once per control step from step 0: published = last step + 1, missing = published - the
+distinct steps received, gaps = the missing ones after the first step received, i.e. not counting a
+late start). In realtime netem delivers bundles as poses arrive and an agent that misses a deadline
+skips a step, so there rx and tau gaps are not losses. Per other key the messages received;
+malformed messages dropped per reason.
 """
 
 from __future__ import annotations
@@ -37,26 +39,35 @@ PER_STEP_LEAVES = ("state", "tau", "tx", "rx")
 
 
 class StepCount:
-    """Steps received on one key: count, first and last step (a key is published once per step)."""
+    """The steps received on one key: a bit per step (1 MiB covers 8 M steps), so duplicates and
+    gaps are told apart from the messages' own step numbers."""
 
-    __slots__ = ("received", "first", "last")
+    __slots__ = ("received", "distinct", "first", "last", "_bits")
 
     def __init__(self) -> None:
         self.received = 0
+        self.distinct = 0
         self.first = -1
         self.last = -1
+        self._bits = bytearray()
 
     def add(self, step: int) -> None:
         self.received += 1
+        byte, bit = divmod(step, 8)
+        if byte >= len(self._bits):
+            self._bits.extend(bytes(max(byte + 1 - len(self._bits), len(self._bits))))
+        if not self._bits[byte] >> bit & 1:
+            self._bits[byte] |= 1 << bit
+            self.distinct += 1
         if self.first < 0 or step < self.first:
             self.first = step
         self.last = max(self.last, step)
 
     def as_dict(self) -> dict:
         published = self.last + 1  # from step 0 to the newest step seen
-        return {"received": self.received, "first_step": self.first, "last_step": self.last,
-                "published": published, "missing": published - self.received,
-                "gaps": (self.last - self.first + 1) - self.received if self.received else 0}
+        return {"received": self.received, "distinct_steps": self.distinct, "first_step": self.first,
+                "last_step": self.last, "published": published, "missing": published - self.distinct,
+                "gaps": (self.last - self.first + 1) - self.distinct if self.distinct else 0}
 
 
 class Recorder:

@@ -263,7 +263,7 @@ def test_recorder_message_path_reports_engine_metrics(tmp_path):
     w.close(result={"wall_s": res.wall_s}, counts=counts)
     assert counts["dropped"] == {"fleet/unit/vessel/1/state": 1}
     for key, c in counts["per_step"].items():
-        assert (c["received"], c["published"], c["missing"], c["gaps"]) == (100, 100, 0, 0), key
+        assert (c["received"], c["distinct_steps"], c["published"], c["missing"], c["gaps"]) == (100, 100, 100, 0, 0), key
     r = read_recording(f)
     got = metrics_of_recording(assemble(r))
     assert {k: got[k] for k in METRIC_KEYS} == {k: sim[k] for k in METRIC_KEYS}
@@ -274,3 +274,19 @@ def test_recorder_message_path_reports_engine_metrics(tmp_path):
     assert len(r.messages["/raw/vessel/3/tx"]) == 100
     assert _validate_all(r) == sum(len(m) for m in r.messages.values())
     assert len(r.messages["/scene"]) == 50  # VISUAL_HZ 50 at 100 Hz: every other step
+
+
+def test_step_count_tells_duplicates_gaps_and_late_start():
+    from fleet.record_node import StepCount
+
+    c = StepCount()
+    for s in [5, 6, 6, 8, 7, 10, 100_000]:
+        c.add(s)
+    d = c.as_dict()
+    assert (d["received"], d["distinct_steps"], d["first_step"], d["last_step"]) == (7, 6, 5, 100_000)
+    assert d["published"] == 100_001 and d["missing"] == 100_001 - 6
+    assert d["gaps"] == (100_000 - 5 + 1) - 6
+    full = StepCount()
+    for s in range(1000):
+        full.add(s)
+    assert full.as_dict()["missing"] == 0 and full.as_dict()["gaps"] == 0
