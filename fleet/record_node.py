@@ -195,6 +195,17 @@ def _result(rec: Recorder, plant_result: str | None) -> dict:
     return {"wall_s": rec.wall_s(), "wall_s_source": "recorder (plant publication stamps)"}
 
 
+def port_or_zero(text: str) -> int:
+    """A TCP port 1..65535, or 0 (a free one)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0..65535, got {v}")
+    return v
+
+
 def parser() -> argparse.ArgumentParser:
     from fleet.options import pace_value, positive_seconds, rate_hz, run_id, seed_value
     from fleet.session import add_zenoh_args
@@ -218,6 +229,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--plant-result", default=None, metavar="FILE.npz",
                    help="the plant's --result file (fleet run passes it): when it exists at the end, the "
                         "plant's own wall_s and diverged go into the recording (else the recorder's estimate)")
+    p.add_argument("--foxglove", type=port_or_zero, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="also serve the channels live to Foxglove at ws://127.0.0.1:PORT (default 8765; loopback only)")
     p.add_argument("--ident", default="0", help="this recorder's liveliness ident (logger/<ident>)")
     # accepted (and ignored) so that a launcher can pass every node the same options
     p.add_argument("--telemetry-hz", type=rate_hz, default=20.0, help=argparse.SUPPRESS)
@@ -253,7 +266,8 @@ def main(argv: list[str] | None = None) -> int:
                     argv=["fleet", "record", *argv], run_id=args.run)
     n = run.n if run is not None else 64
     try:
-        writer = RecordingWriter(Path(args.file), n=n, run_meta=meta, visual_hz=args.visual_hz)
+        writer = RecordingWriter(Path(args.file), n=n, run_meta=meta, visual_hz=args.visual_hz,
+                                 live_port=args.foxglove)
     except RecordingError as exc:
         print(f"fleet record: {exc}", file=sys.stderr)
         return 1
@@ -271,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
             sub = s.declare_subscriber(keys.run_all(run=args.run), inbox)
             lsub = s.liveliness().declare_subscriber(keys.all_liveliness(run=args.run), on_token, history=True)
             s.liveliness().declare_token(keys.liveliness(run=args.run, role="logger", ident=args.ident))
-            print(f"fleet record: recording run {args.run} to {args.file}", file=sys.stderr, flush=True)
+            live = f"; live in Foxglove at ws://127.0.0.1:{writer.live_port}" if writer.live_port else ""
+            print(f"fleet record: recording run {args.run} to {args.file}{live}", file=sys.stderr, flush=True)
             next_flush = time.monotonic() + args.flush_s
             while not stop:
                 item = inbox.get(timeout=0.05)

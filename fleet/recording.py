@@ -200,7 +200,9 @@ class RecordingWriter:
     """
 
     def __init__(self, path: str | Path, *, n: int, run_meta: dict[str, str], visual_hz: float = VISUAL_HZ,
-                 chunk_bytes: int = CHUNK_BYTES) -> None:
+                 chunk_bytes: int = CHUNK_BYTES, live_port: int | None = None) -> None:
+        """``live_port``: also serve every channel live on the Foxglove SDK's WebSocket server at
+        ws://127.0.0.1:PORT (0: a free port, see :attr:`live_port`); None: file only."""
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
@@ -224,6 +226,16 @@ class RecordingWriter:
         self._next_visual = 0.0
         self._closed = False
         self._w.write_metadata("fleet.run", {"format": FORMAT, **run_meta})
+        self._server = None
+        self.live_port: int | None = None
+        if live_port is not None:
+            try:  # loopback only (network safety); Foxglove connects to ws://127.0.0.1:PORT
+                self._server = foxglove.start_server(name="fleet", host="127.0.0.1", port=int(live_port),
+                                                     context=self._ctx)
+            except Exception as exc:  # noqa: BLE001 - the SDK's own error types
+                self._w.close()
+                raise RecordingError(f"foxglove server on 127.0.0.1:{live_port}: {exc}") from None
+            self.live_port = int(self._server.port)
 
     # ---- channels
     def _json_channel(self, topic: str, tp: Any) -> Any:
@@ -342,6 +354,8 @@ class RecordingWriter:
         for ch in self._channels.values():
             ch.close()
         self._w.close()
+        if self._server is not None:
+            self._server.stop()
 
     def __enter__(self) -> "RecordingWriter":
         return self

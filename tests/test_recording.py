@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import time
 import subprocess
 import sys
 from pathlib import Path
@@ -290,3 +291,34 @@ def test_step_count_tells_duplicates_gaps_and_late_start():
     for s in range(1000):
         full.add(s)
     assert full.as_dict()["missing"] == 0 and full.as_dict()["gaps"] == 0
+
+
+def test_live_foxglove_server_on_loopback_serves_the_channels(tmp_path):
+    """--foxglove: the SDK's WebSocket server on 127.0.0.1 only advertises the recording's channels."""
+    import psutil
+    from websockets.sync.client import connect
+
+    from fleet.recording import RecordingWriter
+
+    w = RecordingWriter(tmp_path / "live.mcap", n=1, run_meta={"source": "test"}, live_port=0)
+    try:
+        port = w.live_port
+        assert port
+        listening = [c.laddr for c in psutil.Process().net_connections(kind="tcp")
+                     if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+        assert listening and all(a.ip == "127.0.0.1" for a in listening), listening
+        w.truth(vessel=1, step=0, t=0.0, wall=0.0, eta=[0.0] * 6, nu=[0.0] * 6)
+        w.scene(t=0.0, eta=np.zeros((1, 6)))
+        topics: set[str] = set()
+        # the subprotocol of foxglove-sdk 0.30 (older servers spoke "foxglove.websocket.v1")
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=30) as ws:
+            deadline = time.monotonic() + 30
+            while not {"/vessel/1/truth", "/vessel/1/tf", "/scene"} <= topics and time.monotonic() < deadline:
+                msg = ws.recv(timeout=30)
+                if isinstance(msg, str):
+                    m = json.loads(msg)
+                    if m.get("op") == "advertise":
+                        topics |= {c["topic"] for c in m["channels"]}
+        assert {"/vessel/1/truth", "/vessel/1/tf", "/scene"} <= topics
+    finally:
+        w.close()
