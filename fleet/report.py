@@ -59,6 +59,10 @@ def run_of(rec: Recording) -> Any:
     try:
         opts = json.loads(meta.get("options", "{}"))
         sc = parse_scenario(text, source=meta.get("scenario_path") or "<recorded scenario>")
+        if opts.get("spacing") is not None:  # a `fleet sweep --grid spacing=...` task
+            from fleet.sweep import scale_spacing
+
+            sc = scale_spacing(sc, factor=float(opts["spacing"]))
         return configure(sc, controller=opts["controller"], case=opts["case"], reference=opts["reference"],
                          t_end=opts["t_end"], control_hz=opts["control_hz"], seed=opts["seed"])
     except (ScenarioError, ValueError, KeyError, TypeError) as exc:

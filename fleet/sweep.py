@@ -186,6 +186,11 @@ def cells_of(axes: list[Axis]) -> list[dict[str, str]]:
     return [dict(zip(names, combo)) for combo in itertools.product(*(a.values for a in axes))]
 
 
+def recording_path(*, out: str | Path, task: str) -> Path:
+    """Where `--record` writes a task's recording: DIR/recordings/<task id, "/" as "__">.mcap."""
+    return Path(out) / "recordings" / (re.sub(r"[^A-Za-z0-9_.=%-]", "_", task.replace("/", "__")) + ".mcap")
+
+
 def task_id(*, cell: dict[str, str], controller: str, seed: int) -> str:
     """A task's stable name, e.g. "blc/seed=1/delay=50ms/loss=10%"."""
     return "/".join([controller, f"seed={seed}"] + [f"{k}={v}" for k, v in cell.items()])
@@ -301,6 +306,8 @@ def run_inprocess(task: dict) -> dict:
             stale = StalePolicy.from_table(policy=st.policy, timeout=st.timeout, per_agent=dict(st.per_agent))
         res = simulate(run, links=links, stale=stale, record_theta=False)
         m = metrics_of(res, run)
+        if task.get("record"):
+            _record_task(task, res, run)
         row["status"] = "diverged" if m["diverged"] else "ok"
         row["error"] = res.reason
         return _finish_row(row, m, _link_totals(res.links), t0, "inprocess")
@@ -309,6 +316,18 @@ def run_inprocess(task: dict) -> dict:
             raise KeyboardInterrupt from exc
         row["error"] = _error_text(exc)
         return _finish_row(row, None, None, t0, "inprocess")
+
+
+def _record_task(task: dict, res, run) -> None:
+    """`--record`: the task's engine run as a recording (its options, spacing included, in the file)."""
+    from fleet.recording import options_of, record_sim, run_meta
+
+    opts = {**options_of(run, netem=task["netem"], mode="engine"), "spacing": task.get("spacing"),
+            "stale": task.get("stale")}
+    meta = run_meta(source="sim", scenario_path=task["scenario_source"], scenario_text=task["scenario_text"],
+                    options=opts, argv=["fleet", "sweep", "task", task["id"]])
+    Path(task["record"]).parent.mkdir(parents=True, exist_ok=True)
+    record_sim(task["record"], res=res, run=run, meta=meta)
 
 
 def _is_interrupt(exc: BaseException) -> bool:
@@ -355,6 +374,9 @@ def lockstep_argv(task: dict, scenario_path: str, run_id: str) -> list[str]:
             argv += [flag, repr(task[key]) if isinstance(task[key], float) else str(task[key])]
     if task["netem"]:
         argv += ["--netem", task["netem"]]
+    if task.get("record"):
+        Path(task["record"]).parent.mkdir(parents=True, exist_ok=True)
+        argv += ["--record", task["record"]]
     return argv
 
 
@@ -852,6 +874,8 @@ class SweepConfig:
     retry_crashed: bool = False
     progress: bool = True
     plots: bool = True
+    record: bool = False
+    """write every task's run as DIR/recordings/<task>.mcap (fleet/recording.py)"""
 
 
 @dataclass
@@ -929,6 +953,8 @@ def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
                     "stale": cell.get("stale"), "spacing": cell.get("spacing"), "controller": c, "seed": seed, "case": cfg.case,
                     "reference": cfg.reference, "t_end": cfg.t_end, "control_rate": cfg.control_rate,
                     "engine": cfg.engine, "timeout": cfg.timeout,
+                    "record": str(recording_path(out=cfg.out, task=task_id(cell=cell, controller=c, seed=seed)))
+                    if cfg.record else None,
                 })
     ident = _identity(cfg, text, base_seed)
     ident["scenario"] = str(path)
@@ -1062,6 +1088,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--retry-crashed", action="store_true", help="on resume, run again the tasks recorded as crashed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="no heatmaps (summary only)")
+    p.add_argument("--record", action="store_true",
+                   help="write every task's run as DIR/recordings/<task>.mcap (fleet report reads it)")
     p.add_argument("--out", required=True, metavar="DIR", help="results directory (resumed if it holds this sweep)")
     return p
 
@@ -1073,7 +1101,7 @@ def config_from_args(args: argparse.Namespace) -> SweepConfig:
         jobs=args.jobs, engine=args.engine, cluster=args.cluster, t_end=args.t_end, control_rate=args.control_rate,
         case=args.case, reference=args.reference, seed=args.seed, netem=args.netem, out=args.out,
         timeout=args.timeout, retry_crashed=args.retry_crashed, progress=not args.no_progress,
-        plots=not args.no_plots,
+        plots=not args.no_plots, record=args.record,
     )
 
 

@@ -322,3 +322,22 @@ def test_live_foxglove_server_on_loopback_serves_the_channels(tmp_path):
         assert {"/vessel/1/truth", "/vessel/1/tf", "/scene"} <= topics
     finally:
         w.close()
+
+
+def test_sweep_record_one_file_per_task_reports_its_row(tmp_path):
+    """fleet sweep --record: DIR/recordings/<task>.mcap per task; each reports its row's metrics
+    (a spacing cell too: the factor is in the recorded options)."""
+    from fleet.recording import read_recording
+    from fleet.report import assemble, metrics_of_recording
+    from fleet.sweep import read_rows, recording_path
+
+    out = tmp_path / "sw"
+    r = _fleet("sweep", str(PAPER), "--grid", "loss=0,20%", "--grid", "spacing=1,2", "--t-end", "0.5",
+               "--control-rate", "100", "--record", "--out", str(out), "--no-plots", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    rows = read_rows(out)
+    assert len(rows) == 4
+    for row in rows:
+        f = recording_path(out=out, task=row["task"])
+        m = metrics_of_recording(assemble(read_recording(f)))
+        assert {k: m[k] for k in METRIC_KEYS} == {k: row[k] for k in METRIC_KEYS}, row["task"]
