@@ -45,6 +45,7 @@ Files in DIR:
                  seeds (and over any further axes); errors are means over the non-diverged runs
   summary.md, summary.json   per controller and cell: runs, ok, diverged, crashed, divergence rate,
                  mean and std of the final consensus and shape errors
+  recordings/<task>.mcap     with --record: each task's run (fleet/recording.py; `fleet report` reads it)
 
 Resuming: run the same command again; finished tasks (any status) are skipped, so an interrupted
 sweep carries on where it stopped. `--retry-crashed` re-runs tasks whose row says crashed (the new
