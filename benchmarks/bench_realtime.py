@@ -79,7 +79,7 @@ def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5) ->
     scen = tmp / f"ring{n}.toml"
     scen.write_text(ring_scenario(n, t_end, rate, speed))
     args = [str(scen), "--mode", "realtime", "--control-rate", f"{rate:g}", "--t-end", f"{t_end:g}", "--json",
-            "--start-timeout", "240"]
+            "--start-timeout", "240", "--allow-slip"]  # a slip is a figure here
     fr = FleetRun(args, tmp / f"n{n}", tag=f"bench-rt{n}")
     t_start = time.monotonic()
     try:

@@ -31,6 +31,12 @@ from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
 
 GRACE_S = 3.0
+#: a realtime run kept its promise when it simulated at least this fraction of its wall time ...
+REALTIME_MIN_FACTOR = 0.95
+#: ... and missed at most this fraction of its states (a missed state is a period without control)
+REALTIME_MAX_MISSED = 0.05
+#: exit code of a realtime run that did not keep real time (its figures are not realtime figures)
+EXIT_SLIPPED = 3
 
 
 class Child:
@@ -147,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--start-timeout", type=positive_seconds, default=120.0)
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record the run to an MCAP file (a recorder node, started before the others)")
+    p.add_argument("--allow-slip", action="store_true",
+                   help=f"realtime: exit 0 even when the run did not keep real time (it still says SLIPPED; "
+                        f"otherwise exit {EXIT_SLIPPED})")
     p.add_argument("--keep-logs", action="store_true",
                    help="keep the node-log folder (fleet-<run>-* in the temp directory) after a successful run "
                         "(a failed run always keeps it)")
@@ -330,6 +339,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             print(summary, file=sys.stderr if args.json else sys.stdout)
             if args.json:
                 print(json.dumps(report))
+            if report.get("realtime_kept") is False and code == 0 and not args.allow_slip:
+                code = EXIT_SLIPPED
         return code
     finally:
         if mon is not None:
@@ -340,10 +351,24 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
 
 def run_status(report: dict, *, interrupted: bool) -> str:
     """The summary line's verdict: "interrupted" (stopped before t_end: partial metrics), else
-    "DIVERGED" or "ok"."""
+    "DIVERGED", "SLIPPED (...)" (realtime, the clock or the deadlines not kept) or "ok"."""
     if interrupted:
         return "interrupted (partial metrics)"
-    return "DIVERGED" if report["diverged"] else "ok"
+    if report["diverged"]:
+        return "DIVERGED"
+    if report.get("realtime_kept") is False:
+        return (f"SLIPPED (real time not kept: {report['sim_s']:.1f} s simulated in {report['wall_s']:.1f} s, "
+                f"{100 * report.get('late_ratio', 0.0):.0f} % of the steps late)")
+    return "ok"
+
+
+def realtime_kept(*, sim_s: float, wall_s: float, late_ratio: float) -> bool:
+    """Did a realtime run keep its promise: simulated time >= REALTIME_MIN_FACTOR x wall time (s)
+    and at most REALTIME_MAX_MISSED of the plant's steps late (a tick overrun, or a live agent's
+    tau not there within the grace)? An agent that was lost (frozen, killed) does not count: its
+    vessel's missing control is the fault under study, reported in ``departures``."""
+    factor = sim_s / wall_s if wall_s > 0 else float("inf")
+    return factor >= REALTIME_MIN_FACTOR and late_ratio <= REALTIME_MAX_MISSED
 
 
 def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -> dict:
@@ -356,6 +381,8 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         wall = float(r["wall_s"])
         dead = [int(x) for x in r["dead"]]
         plant_dropped = int(r["dropped"])
+        departures = r["departures"].tolist() if "departures" in r.files else []
+        sim_total = int(r["steps"]) * run.h if "steps" in r.files else None  # with --forever: all, not the ring
         overruns = int(r["overruns"]) if "overruns" in r.files else 0
         late_taus = int(r["late_taus"]) if "late_taus" in r.files else 0
     vh = np.where(np.isfinite(vhat), vhat, nu)  # a dead agent reports no v_hat
@@ -370,6 +397,8 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
                            "mean_delay_ms": s.delay_mean_ms}
     m["links"] = links
     m["dead_agents"] = dead
+    m["departures"] = [{"agent": int(a), "lost_t": float(t0), "rejoined_t": None if np.isnan(t1) else float(t1)}
+                       for a, t0, t1 in departures]
     m["link_delays_ms"], m["state_delays_ms"] = _delays(mon)
     netem_dropped = mon.last_stats.dropped_messages if mon.last_stats is not None else 0
     m["dropped_messages"] = int(sum(getattr(tm, "dropped", 0) for tm in mon.telemetry.values())) + plant_dropped + netem_dropped
@@ -384,6 +413,11 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
         m["plant_overruns"] = overruns
         m["late_taus"] = late_taus
         m["missed_ratio"] = float(missed / (samples + missed)) if samples + missed else None
+        sim_total = m["sim_s"] if sim_total is None else float(sim_total)
+        m["realtime_factor"] = float(sim_total / wall) if wall > 0 else None
+        steps_total = max(1, int(round(sim_total / run.h)))
+        m["late_ratio"] = float(min(1.0, (overruns + late_taus) / steps_total))
+        m["realtime_kept"] = realtime_kept(sim_s=sim_total, wall_s=wall, late_ratio=m["late_ratio"])
     return m
 
 

@@ -54,7 +54,10 @@ class PlantNode:
         self.clock_pub = session.declare_publisher(keys.clock(run=self.rid))
         self.paused = False
         self.overruns = 0
-        self.dead: dict[int, float] = {}
+        self.dead: dict[int, float] = {}  # vessel index -> wall time it was marked dead
+        self.t_sim = 0.0
+        # every departure: [vessel id, sim s it was marked dead, sim s it rejoined or nan]
+        self.departures: list[list[float]] = []
         self.pending: dict[int, dict[int, wire.Control]] = {}
         self.latest_tau = np.zeros((n, 6))
         self.tau_step = np.full(n, -1)
@@ -111,11 +114,25 @@ class PlantNode:
         elif cmd.name == "stop":
             self.stop.set()
 
-    def _update_dead(self) -> set[int]:
+    def _update_dead(self, *, rejoin: bool = False) -> set[int]:
+        """Mark agents whose liveliness token went away as dead (zero thrust, no states sent).
+        With ``rejoin`` (only at the start of a step, before its states go out): a dead agent whose
+        token is back (a frozen process resumed, a restarted one) is live again from this step on,
+        so it is sent this step's state and the plant waits for its tau again."""
         alive = self.live.agents()
         for i in range(self.n):
             if (i + 1) not in alive and i not in self.dead and self.started:
                 self.dead[i] = time.monotonic()
+                self.departures.append([i + 1, self.t_sim, float("nan")])
+                print(f"fleet plant: agent {i + 1} lost at t={self.t_sim:.3f} s (its vessel gets zero thrust)",
+                      file=sys.stderr, flush=True)
+            elif rejoin and (i + 1) in alive and i in self.dead:
+                del self.dead[i]
+                for d in reversed(self.departures):
+                    if d[0] == i + 1:
+                        d[2] = self.t_sim
+                        break
+                print(f"fleet plant: agent {i + 1} rejoined at t={self.t_sim:.3f} s", file=sys.stderr, flush=True)
         return alive
 
     # ---- the run ----------------------------------------------------------------------------
@@ -183,7 +200,8 @@ class PlantNode:
                     next_tick = time.perf_counter()
             noise = draw_fleet(self.noises)[0]
             meas = measure(self.x, noise)
-            self._update_dead()
+            self.t_sim = t
+            self._update_dead(rejoin=True)
             self.publish_states(k, t, meas)
             if k % clock_every == 0:
                 self.clock_pub.put(wire.encode(wire.Clock(step=k, t=t, wall=time.time(), mode=self.mode, paused=self.paused)))
@@ -208,7 +226,7 @@ class PlantNode:
                 grace_end = time.perf_counter() + REALTIME_GRACE * h
                 while not self.stop and time.perf_counter() < grace_end:
                     alive = self._update_dead()
-                    late = [i for i in range(n) if (i + 1) in alive and self.tau_step[i] < k]
+                    late = [i for i in range(n) if (i + 1) in alive and i not in self.dead and self.tau_step[i] < k]
                     if not late:
                         break
                     self._drain(timeout=min(0.005, h))
@@ -247,6 +265,7 @@ class PlantNode:
                 tau=rec["tau"][order], v_hat=rec["v_hat"][order], eta_d=rec["eta_d"][order], diverged=diverged,
                 wall_s=wall, steps=k,
                 dead=np.array(sorted(i + 1 for i in self.dead), dtype=int),
+                departures=np.array(self.departures, dtype=float).reshape(-1, 3),
                 dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
                 overruns=self.overruns, late_taus=self.late_taus,
             )

@@ -212,3 +212,45 @@ def test_sigkill_of_the_launcher_leaks_nothing(tmp_path):
         print(f"\nnodes gone {1e3 * dt:.0f} ms after the launcher's SIGKILL")
         assert procs_with(fr.run_id) == []
         wait_until(lambda: port_is_free(fr.port), timeout=30.0, what=f"port {fr.port} to be free")
+
+
+def test_frozen_agent_is_lost_then_rejoins_realtime(tmp_path):
+    """Issue 10, finding 1: SIGSTOP of an agent past its lease, then SIGCONT. Before, the plant
+    marked it dead and never sent it a state again, yet waited for its tau every step (10 s took
+    33-42 s, "ok"). Now its token's return makes it live again at the next step: it is sent states,
+    its vessel gets thrust again, and the report lists the departure with both times."""
+    t_end, rate = 20.0, 100
+    args = [str(PAPER), "--mode", "realtime", "--control-rate", str(rate), "--t-end", str(t_end), "--json",
+            "--allow-slip", "--trace", str(tmp_path / "rt.npz")]
+    with fleet_run(args, tmp_path, tag="freeze") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: w.newest_step(1) >= rate, timeout=run_deadline(1.0), what="sim time 1 s")
+            victim = fr.node("agent", "--id", "2")
+            victim.suspend()  # SIGSTOP
+            try:
+                # its own lease (0.5 s) lapses at the router: the token goes
+                wait_until(lambda: w.deleted("/alive/agent/2"), timeout=30, what="the frozen agent's token to lapse")
+                k_lost = w.newest_step(1)
+                wait_until(lambda: w.newest_step(1) >= k_lost + rate // 2, timeout=run_deadline(0.5),
+                           what="half a simulated second without agent 2")
+            finally:
+                victim.resume()  # SIGCONT
+            k_resumed = w.newest_step(1)
+            wait_until(lambda: w.newest_step(2) > k_resumed, timeout=run_deadline(2.0),
+                       what="the plant to send vessel 2's state again")
+            rc = fr.wait()
+    assert rc == 0, fr.diagnostics()
+    rep = fr.json()
+    print(f"\nfrozen agent 2: departures {rep['departures']}, realtime factor {rep['realtime_factor']:.3f}, "
+          f"late steps {100 * rep['late_ratio']:.1f} %, missed states {100 * rep['missed_ratio']:.1f} %")
+    assert rep["dead_agents"] == [], rep["dead_agents"]
+    dep = [d for d in rep["departures"] if d["agent"] == 2]
+    assert len(dep) == 1 and dep[0]["rejoined_t"] is not None, rep["departures"]
+    assert dep[0]["lost_t"] < dep[0]["rejoined_t"] < t_end
+    tr = load_trace(tmp_path / "rt.npz")
+    back = int(round(dep[0]["rejoined_t"] * rate)) + 5
+    thrust = np.abs(tr["tau"][back:, 1]).sum(axis=1) > 0
+    # (before the fix: exactly zero from the loss to the end)
+    assert thrust.mean() > 0.5, f"vessel 2 has thrust in {100 * thrust.mean():.0f} % of the steps after its rejoin"

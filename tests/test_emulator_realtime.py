@@ -37,7 +37,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # a hang guard; the w
 
 T_END = 20.0
 RATE = 100
-ARGS = ["--mode", "realtime", "--control-rate", str(RATE), "--t-end", str(T_END), "--reference", "shared", "--json"]
+ARGS = ["--mode", "realtime", "--control-rate", str(RATE), "--t-end", str(T_END), "--reference", "shared", "--json",
+        "--allow-slip"]  # a slow machine slips; the tests read the figures (and skip when starved)
 
 
 def true_error_norm(scenario_path: Path, trace: dict) -> tuple[np.ndarray, np.ndarray]:

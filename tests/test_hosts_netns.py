@@ -105,7 +105,7 @@ def test_lockstep_across_hosts_equals_engine(hosts, sim_lockstep, tmp_path, rout
 # ---- realtime ----------------------------------------------------------------------------------------
 
 RT_END = 12.0
-RT = ["--mode", "realtime", "--control-rate", "100", "--reference", "shared"]
+RT = ["--mode", "realtime", "--control-rate", "100", "--reference", "shared", "--allow-slip"]
 
 
 def true_error_norm(trace: dict) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,34 @@
+"""The summary verdict of `fleet run`: a realtime run that did not keep real time says so.
+
+Issue 10, finding 3: at the scenario's 1 kHz a realtime run simulated 5 s in 36 s with 68 % of its
+deadlines missed, and said "ok". The verdict is a pure function of the report's figures.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from fleet.launcher import REALTIME_MAX_MISSED, REALTIME_MIN_FACTOR, realtime_kept, run_status
+
+
+@pytest.mark.parametrize(("sim_s", "wall_s", "late", "kept"), [
+    (10.0, 10.05, 0.0, True),                        # a kept run
+    (10.0, 10.0 / REALTIME_MIN_FACTOR, 0.0, True),   # just at the bound
+    (10.0, 10.0 / REALTIME_MIN_FACTOR * 1.01, 0.0, False),
+    (5.0, 36.0, 0.68, False),                        # the finding
+    (10.0, 10.0, REALTIME_MAX_MISSED, True),
+    (10.0, 10.0, REALTIME_MAX_MISSED + 0.01, False),  # on time on average, but late steps
+    (10.0, 0.0, 0.0, True),                          # no wall time measured: not a slip
+])
+def test_realtime_kept(sim_s, wall_s, late, kept):
+    assert realtime_kept(sim_s=sim_s, wall_s=wall_s, late_ratio=late) is kept
+
+
+def test_status_words():
+    base = {"diverged": False, "sim_s": 5.0, "wall_s": 36.0, "late_ratio": 0.68}
+    assert run_status({**base, "realtime_kept": False}, interrupted=False).startswith("SLIPPED")
+    assert "5.0 s simulated in 36.0 s" in run_status({**base, "realtime_kept": False}, interrupted=False)
+    assert run_status({**base, "realtime_kept": True}, interrupted=False) == "ok"
+    assert run_status(base, interrupted=False) == "ok"  # lockstep: no realtime figures
+    assert run_status({**base, "diverged": True, "realtime_kept": False}, interrupted=False) == "DIVERGED"
+    assert run_status({**base, "realtime_kept": False}, interrupted=True).startswith("interrupted")
