@@ -11,6 +11,7 @@
   fleet record FILE.mcap --connect ENDPOINT --run ID   record a running fleet (MCAP)
   fleet report FILE.mcap --out DIR   metrics JSON and figures of a recording
   fleet export FILE.mcap --csv DIR   a recording's channels as CSV tables
+  fleet replay FILE.mcap      the viewer from a recording (time slider, play/pause, speed)
 """
 
 from __future__ import annotations
@@ -163,6 +164,7 @@ COMMANDS = {
     "record": lambda a: _module_main("fleet.record_node", a),
     "report": lambda a: _report_main("main_report", a),
     "export": lambda a: _report_main("main_export", a),
+    "replay": lambda a: _module_main("viewer.replay", a),
 }
 
 
