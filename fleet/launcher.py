@@ -26,7 +26,7 @@ import numpy as np
 from fleet.cli import add_run_options, run_spec_from_args
 from fleet.hosts import HostsError, load_hosts, plan_run
 from fleet.nodeutil import StopFlag, child_env, die_with_parent
-from fleet.options import pace_value, port_value, positive_seconds, rate_hz, run_id
+from fleet.options import nonneg_int, pace_value, port_value, positive_seconds, rate_hz, run_id
 from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
 
@@ -40,10 +40,12 @@ EXIT_SLIPPED = 3
 
 
 class Child:
-    def __init__(self, name: str, argv: list[str], logdir: Path) -> None:
+    def __init__(self, name: str, argv: list[str], logdir: Path, *, append: bool = False) -> None:
         self.name = name
+        self.argv = argv
+        self.logdir = logdir
         self.log_path = logdir / f"{name}.log"
-        self.log = open(self.log_path, "wb")
+        self.log = open(self.log_path, "ab" if append else "wb")
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name.startswith("router") else self.log,
                                      stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True, env=child_env(),
                                      preexec_fn=die_with_parent())  # a killed launcher leaks nothing
@@ -53,6 +55,47 @@ class Child:
             return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
         except OSError:
             return ""
+
+
+#: first back-off of --restart on-failure, s; doubled at each restart of the same node
+RESTART_BACKOFF_S = 0.5
+
+
+class Restarts:
+    """--restart on-failure: a realtime agent or netem node that exits with a failure (a crash, a
+    kill) is started again after a back-off (RESTART_BACKOFF_S, doubling), at most ``limit`` times
+    per node. An agent restarts with a fresh estimator and controller state (what a rebooted
+    vessel computer has; nothing it published is a full controller state) and rejoins at the
+    plant's next step; netem restarts with the run's link spec (live changes made before are lost)."""
+
+    def __init__(self, *, policy: str, limit: int) -> None:
+        self.policy, self.limit = policy, limit
+        self.count: dict[str, int] = {}
+        self.due: dict[str, float] = {}  # node name -> monotonic time of its restart
+        self.log: list[dict] = []
+
+    def wants(self, c: Child) -> bool:
+        return (self.policy == "on-failure" and (c.name.startswith("agent") or c.name == "netem")
+                and c.proc.returncode not in (0, None) and self.count.get(c.name, 0) < self.limit)
+
+    def schedule(self, c: Child, *, now: float) -> None:
+        if c.name not in self.due:
+            k = self.count.get(c.name, 0)
+            self.due[c.name] = now + RESTART_BACKOFF_S * 2 ** k
+            print(f"fleet run: {c.name} exited with code {c.proc.returncode}; restart {k + 1}/{self.limit} "
+                  f"in {RESTART_BACKOFF_S * 2 ** k:.1f} s", file=sys.stderr, flush=True)
+
+    def run_due(self, children: list[Child], *, now: float) -> None:
+        for name, at in list(self.due.items()):
+            if now < at:
+                continue
+            del self.due[name]
+            j = next(j for j, c in enumerate(children) if c.name == name)
+            old = children[j]
+            old.log.close()
+            children[j] = Child(name, old.argv, old.logdir, append=True)
+            self.count[name] = self.count.get(name, 0) + 1
+            self.log.append({"node": name, "exit_code": old.proc.returncode, "restarted_wall_s": now})
 
 
 def _stop_all(children: list[Child]) -> None:
@@ -153,6 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--start-timeout", type=positive_seconds, default=120.0)
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record the run to an MCAP file (a recorder node, started before the others)")
+    p.add_argument("--restart", default="never", choices=("never", "on-failure"),
+                   help="realtime: start a crashed or killed agent or netem node again (back-off 0.5 s, doubling); "
+                        "an agent rejoins at the plant's next step")
+    p.add_argument("--max-restarts", type=nonneg_int, default=3, metavar="N", help="per node (default 3)")
     p.add_argument("--allow-slip", action="store_true",
                    help=f"realtime: exit 0 even when the run did not keep real time (it still says SLIPPED; "
                         f"otherwise exit {EXIT_SLIPPED})")
@@ -160,6 +207,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="keep the node-log folder (fleet-<run>-* in the temp directory) after a successful run "
                         "(a failed run always keeps it)")
     args = p.parse_args(argv)
+    if args.restart != "never" and args.mode != "realtime":
+        print("fleet run: --restart needs --mode realtime (a lockstep rejoin at an announced step is not "
+              "built yet)", file=sys.stderr)
+        return 2
     try:
         run = run_spec_from_args(args)
         from fleet.cli import netem_from_args
@@ -239,6 +290,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                  + [("plant", py + ["plant"] + common + conn + ["--result", str(result)])])
         mon_endpoint = endpoint
     children: list[Child] = []
+    restarts = Restarts(policy=args.restart, limit=args.max_restarts)
     stop = StopFlag()  # SIGTERM/SIGINT; safe against repeated signals
     mon = None
     code = 0
@@ -272,9 +324,13 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         ready = False
         last = 0.0
         while not stop.is_set():
+            restarts.run_due(children, now=time.monotonic())
             for c in children:
                 if c.proc.poll() is not None and (c is not plant or not ready):
-                    if (c.name.startswith("agent") or c is recorder) and ready:
+                    if ready and restarts.wants(c):
+                        restarts.schedule(c, now=time.monotonic())
+                        continue
+                    if (c.name.startswith("agent") or c is recorder or c.name in restarts.due) and ready:
                         continue
                     if c is plant and c.proc.returncode == 0 and ready:
                         break
@@ -328,6 +384,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                       file=sys.stderr)
         if result.exists():
             report = _report(run, result, mon, children, args.mode)
+            report["restarts"] = [{**r, "restarted_wall_s": round(r["restarted_wall_s"] - t_start, 3)}
+                                  for r in restarts.log]
             if args.trace:
                 from fleet.metrics import write_trace
 

@@ -21,6 +21,7 @@ import pytest
 
 from helpers_proc import (
     PAPER,
+    START_S,
     fleet_run,
     load_trace,
     port_is_free,
@@ -254,3 +255,59 @@ def test_frozen_agent_is_lost_then_rejoins_realtime(tmp_path):
     thrust = np.abs(tr["tau"][back:, 1]).sum(axis=1) > 0
     # (before the fix: exactly zero from the loss to the end)
     assert thrust.mean() > 0.5, f"vessel 2 has thrust in {100 * thrust.mean():.0f} % of the steps after its rejoin"
+
+
+def _new_pid(fr, words: tuple[str, ...], old: int) -> int | None:
+    try:
+        p = fr.node(*words)
+    except LookupError:
+        return None
+    return p.pid if p.pid != old and p.status() != psutil.STATUS_ZOMBIE else None
+
+
+def test_killed_agent_is_restarted_and_the_formation_recovers_realtime(tmp_path):
+    """`--restart on-failure`: SIGKILL of agent 3 mid-run; the launcher starts it again (fresh
+    estimator), it rejoins at the plant's next step, its vessel is controlled again and the fleet's
+    consensus error falls back (measured here: |e| 40 at the rejoin, 1.8 ten seconds later)."""
+    rate = 100
+    args = [str(PAPER), "--mode", "realtime", "--control-rate", str(rate), "--forever", "--t-end", "120",
+            "--restart", "on-failure", "--json", "--allow-slip", "--trace", str(tmp_path / "rt.npz")]
+    with fleet_run(args, tmp_path, tag="restart") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: w.newest_step(1) >= rate, timeout=run_deadline(1.0), what="sim time 1 s")
+            victim = fr.node("agent", "--id", "3")
+            old_pid = victim.pid
+            victim.send_signal(signal.SIGKILL)
+            wait_until(lambda: w.deleted("/alive/agent/3"), timeout=30, what="agent 3's token to go")
+            k_lost = w.newest_step(1)
+            # a fresh interpreter: its start-up is the bound, as for a fleet's start
+            wait_until(lambda: _new_pid(fr, ("agent", "--id", "3"), old_pid), timeout=60,
+                       what="the launcher to start agent 3 again")
+            wait_until(lambda: w.newest_step(3) > k_lost + 1, timeout=START_S,
+                       what="the restarted agent 3 to rejoin (the plant sends its state again)")
+            k_back = w.newest_step(1)
+            wait_until(lambda: w.newest_step(1) >= k_back + 10 * rate, timeout=run_deadline(10.0),
+                       what="10 simulated seconds after the rejoin")
+        fr.proc.send_signal(signal.SIGINT)
+        rc = fr.wait(timeout=60)
+    assert rc == 130, fr.diagnostics()
+    rep = fr.json()
+    assert [r["node"] for r in rep["restarts"]] == ["agent3"], rep["restarts"]
+    assert rep["restarts"][0]["exit_code"] == -signal.SIGKILL
+    dep = [d for d in rep["departures"] if d["agent"] == 3]
+    assert len(dep) == 1 and dep[0]["rejoined_t"] is not None, rep["departures"]
+    assert rep["dead_agents"] == []
+    from test_emulator_realtime import true_error_norm
+
+    tr = load_trace(tmp_path / "rt.npz")
+    t, en = true_error_norm(PAPER, tr)
+    t_back = dep[0]["rejoined_t"]
+    thrust = np.abs(tr["tau"][t >= t_back + 0.05, 2]).sum(axis=1) > 0
+    assert thrust.mean() > 0.5, f"vessel 3 has thrust in {100 * thrust.mean():.0f} % of the steps after its rejoin"
+    peak = float(en[(t >= t_back) & (t <= t_back + 2.0)].max())
+    final = float(en[-1])
+    print(f"\nagent 3 restarted: lost at {dep[0]['lost_t']:.2f} s, rejoined at {t_back:.2f} s (sim); |e| {peak:.2f} "
+          f"after the rejoin, {final:.3f} at {t[-1]:.1f} s; late steps {100 * rep['late_ratio']:.1f} %")
+    assert final < 0.5 * peak, f"|e| did not fall back: {peak:.3f} after the rejoin, {final:.3f} at the end"
