@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fleet.kinematics import eta_dot, jacobian_inv, jacobian_inv_dot
+from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, eta_dot_tuple
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def consensus_error(
     eta_i: np.ndarray,
     nu_i: np.ndarray,
@@ -27,19 +27,29 @@ def consensus_error(
     eta_d: np.ndarray,
     eta_d_dot: np.ndarray,
 ) -> tuple:
-    """(e_i, e_i_dot) from what agent i has: known_eta/known_nu (N x 6), weights a_ij (N), delta (N x 6)."""
-    e = b_i * (eta_i - eta_d)
-    ed_i = eta_dot(eta_i, nu_i)
-    e_dot = b_i * (ed_i - eta_d_dot)
+    """(e_i, e_i_dot) from what agent i has: known_eta/known_nu (M x 6), weights a_ij (M), delta (M x 6).
+
+    M = N (full rows) or only the neighbours; terms with a_ij = 0 are skipped, so both agree.
+    Scalar loops, no temporaries: per component the same operations as the array form
+    e = b (eta_i - eta_d); e = e + a_ij (eta_i - eta_j - Delta_ij) (and likewise e_dot).
+    """
+    e = np.empty(6)
+    e_dot = np.empty(6)
+    ed_i = eta_dot_tuple(eta_i, nu_i)
+    for k in range(6):
+        e[k] = b_i * (eta_i[k] - eta_d[k])
+        e_dot[k] = b_i * (ed_i[k] - eta_d_dot[k])
     for j in range(weights.shape[0]):
         w = weights[j]
         if w != 0.0:
-            e = e + w * (eta_i - known_eta[j] - delta[j])
-            e_dot = e_dot + w * (ed_i - eta_dot(known_eta[j], known_nu[j]))
+            ed_j = eta_dot_tuple(known_eta[j], known_nu[j])
+            for k in range(6):
+                e[k] = e[k] + w * (eta_i[k] - known_eta[j, k] - delta[j, k])
+                e_dot[k] = e_dot[k] + w * (ed_i[k] - ed_j[k])
     return e, e_dot
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def virtual_control(
     eta_i: np.ndarray,
     nu_i: np.ndarray,
@@ -49,9 +59,55 @@ def virtual_control(
     eta_d_dot: np.ndarray,
     eta_d_ddot: np.ndarray,
 ) -> tuple:
-    """(v^d, v^d') of eq. (28) with the analytic derivative."""
-    jinv = jacobian_inv(eta_i)
-    arg = -k1 * e + eta_d_dot
-    vd = jinv @ arg
-    vd_dot = jacobian_inv_dot(eta_i, nu_i) @ arg + jinv @ (-k1 * e_dot + eta_d_ddot)
+    """(v^d, v^d') of eq. (28) with the analytic derivative.
+
+    J^{-1} = blockdiag(R^T, T^{-1}) and (J^{-1})' (`fleet.kinematics.jacobian_inv_dot`) are applied
+    block by block in scalar loops (no 6 x 6 matrices, no BLAS call).
+    Raises PitchSingularityError at theta = +-90 deg.
+    """
+    phi, theta, psi = eta_i[3], eta_i[4], eta_i[5]
+    cphi, sphi = np.cos(phi), np.sin(phi)
+    cth, sth = np.cos(theta), np.sin(theta)
+    if abs(cth) < SINGULARITY_COS:
+        raise PitchSingularityError("J(eta) is not invertible at theta = +-90 deg")
+    cpsi, spsi = np.cos(psi), np.sin(psi)
+    # R (rotation_zyx)
+    r00 = cpsi * cth
+    r01 = -spsi * cphi + cpsi * sth * sphi
+    r02 = spsi * sphi + cpsi * cphi * sth
+    r10 = spsi * cth
+    r11 = cpsi * cphi + sphi * sth * spsi
+    r12 = -cpsi * sphi + sth * spsi * cphi
+    r20 = -sth
+    r21 = cth * sphi
+    r22 = cth * cphi
+    p, q, rr = nu_i[3], nu_i[4], nu_i[5]
+    # Euler rates (T nu_2) for the derivative of T^{-1}
+    tth = sth / cth
+    phid = p + sphi * tth * q + cphi * tth * rr
+    thd = cphi * q - sphi * rr
+    a = np.empty(6)   # -K1 e + eta_d'
+    g = np.empty(6)   # -K1 e' + eta_d''
+    for k in range(6):
+        a[k] = -k1[k] * e[k] + eta_d_dot[k]
+        g[k] = -k1[k] * e_dot[k] + eta_d_ddot[k]
+    vd = np.empty(6)
+    vd_dot = np.empty(6)
+    # R^T a, R^T g
+    rta0 = r00 * a[0] + r10 * a[1] + r20 * a[2]
+    rta1 = r01 * a[0] + r11 * a[1] + r21 * a[2]
+    rta2 = r02 * a[0] + r12 * a[1] + r22 * a[2]
+    vd[0], vd[1], vd[2] = rta0, rta1, rta2
+    # T^{-1} = [[1, 0, -sth], [0, cphi, cth sphi], [0, -sphi, cth cphi]]
+    vd[3] = a[3] - sth * a[5]
+    vd[4] = cphi * a[4] + cth * sphi * a[5]
+    vd[5] = -sphi * a[4] + cth * cphi * a[5]
+    # d(R^T)/dt a = -S(omega) R^T a = -(omega x (R^T a)), omega = (p, q, rr)
+    vd_dot[0] = -(q * rta2 - rr * rta1) + (r00 * g[0] + r10 * g[1] + r20 * g[2])
+    vd_dot[1] = -(rr * rta0 - p * rta2) + (r01 * g[0] + r11 * g[1] + r21 * g[2])
+    vd_dot[2] = -(p * rta1 - q * rta0) + (r02 * g[0] + r12 * g[1] + r22 * g[2])
+    # dT^{-1}/dt a + T^{-1} g
+    vd_dot[3] = -cth * thd * a[5] + (g[3] - sth * g[5])
+    vd_dot[4] = (-sphi * phid * a[4] + (cth * cphi * phid - sth * sphi * thd) * a[5]) + (cphi * g[4] + cth * sphi * g[5])
+    vd_dot[5] = (-cphi * phid * a[4] + (-cth * sphi * phid - sth * cphi * thd) * a[5]) + (-sphi * g[4] + cth * cphi * g[5])
     return vd, vd_dot

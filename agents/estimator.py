@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def estimator_step(
     v_hat: np.ndarray,
     theta: np.ndarray,

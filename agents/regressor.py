@@ -24,7 +24,7 @@ from numba import njit
 GAIN_INDEX = np.array([3, 7, 11, 15, 19, 23])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def regressor_rows(nu: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Compact regressor phi in R^{6x4}: Psi[k, 4k:4k+4] = phi[k] (paper's Psi rows)."""
     u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]

@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def shunting_step(vartheta: np.ndarray, z: np.ndarray, a: float, b: float, d: float, h: float) -> np.ndarray:
     """One semi-implicit step of h seconds; a, b, d > 0 are the shunting constants."""
     out = np.empty_like(vartheta)
@@ -23,7 +23,7 @@ def shunting_step(vartheta: np.ndarray, z: np.ndarray, a: float, b: float, d: fl
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sat(z: np.ndarray, width: float) -> np.ndarray:
     """sat(z / width) clipped to [-1, 1] (width: boundary-layer width, same unit as z)."""
     out = np.empty_like(z)

@@ -4,6 +4,11 @@ numba's `cache=True` invalidates a function's cache only when ITS file changes; 
 another file (the engine's loop inlines controller_step) keeps stale machine code after the callee
 changes. Keying the whole cache directory by the content of every module with compiled code avoids
 that. Imported first by every package that compiles code (fleet, agents, plant, netem.acoustic).
+
+Import it before numba (a script that imports numba first gets numba's default cache, next to the
+sources, with the stale-callee problem above). The small functions of the hot loops are
+`@njit(inline="always")`, inlined in numba's IR from their source (measured: one `agent_step`
+1.3 us -> 1.0 us).
 """
 
 from __future__ import annotations

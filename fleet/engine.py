@@ -79,7 +79,7 @@ def _alloc(k: int, n: int, record_theta: bool) -> dict[str, np.ndarray]:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def measure(x: np.ndarray, noise: np.ndarray) -> np.ndarray:
     """What the sensors read: x (N x 12) + noise (N x 12)."""
     return x + noise
@@ -118,7 +118,7 @@ POLICY_CODE = {"hold": 0, "predict": 1, "drop": 2}
 IDEAL_LINK, NO_LINK = -2, -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _neighbour_view(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, kind, timeout):
     """Agent i's (known_eta, known_nu, weights) over its neighbour list at sample k (t = k h s): the
     pose each link delivered last (NeighbourTable semantics) under agent i's stale policy."""

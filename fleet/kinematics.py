@@ -101,20 +101,37 @@ def jacobian_inv(eta: np.ndarray) -> np.ndarray:
     return j
 
 
+@njit(cache=True, inline="always")
+def eta_dot_tuple(eta: np.ndarray, nu: np.ndarray) -> tuple:
+    """eta_dot = J(eta_2) nu (m/s, rad/s) as six floats (no arrays: for the compiled hot loops).
+
+    Raises PitchSingularityError at theta = +-90 deg.
+    """
+    phi, theta, psi = eta[3], eta[4], eta[5]
+    cphi, sphi = np.cos(phi), np.sin(phi)
+    cth, sth = np.cos(theta), np.sin(theta)
+    cpsi, spsi = np.cos(psi), np.sin(psi)
+    if abs(cth) < SINGULARITY_COS:
+        raise PitchSingularityError("Euler-angle Jacobian T(phi, theta) is singular at theta = +-90 deg")
+    tth = sth / cth
+    u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
+    # rotation_zyx and euler_rate_matrix entry by entry, summed in the order of eta_dot's loops
+    x0 = 0.0 + cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w
+    x1 = 0.0 + spsi * cth * u + (cpsi * cphi + sphi * sth * spsi) * v + (-cpsi * sphi + sth * spsi * cphi) * w
+    x2 = 0.0 + (-sth) * u + cth * sphi * v + cth * cphi * w
+    x3 = 0.0 + 1.0 * p + sphi * tth * q + cphi * tth * r
+    x4 = 0.0 + 0.0 * p + cphi * q + (-sphi) * r
+    x5 = 0.0 + 0.0 * p + sphi / cth * q + cphi / cth * r
+    return x0, x1, x2, x3, x4, x5
+
+
 @njit(cache=True)
 def eta_dot(eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
     """eta_dot = J(eta_2) nu (m/s, rad/s)."""
     out = np.empty(6)
-    r = rotation_zyx(eta[3], eta[4], eta[5])
-    t = euler_rate_matrix(eta[3], eta[4])
-    for a in range(3):
-        s1 = 0.0
-        s2 = 0.0
-        for b in range(3):
-            s1 += r[a, b] * nu[b]
-            s2 += t[a, b] * nu[3 + b]
-        out[a] = s1
-        out[3 + a] = s2
+    x = eta_dot_tuple(eta, nu)
+    for k in range(6):
+        out[k] = x[k]
     return out
 
 

@@ -148,7 +148,7 @@ class LinkPlan:
         return out  # in LinkBus.stats()'s order: sorted by (src, dst)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _delivery_step(a, s, h):
     """The first sample k >= s with k h >= a (the caller checks a is finite)."""
     k = int(math.floor(a / h)) - 2

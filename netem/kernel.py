@@ -153,7 +153,7 @@ class LinkKernel:
         _send_run(self.p, self.s, self.ub, self.nb, self.bi, self.gens, k0, k1, h, arr0, arr1, flags, loss_state)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _uniform(ub, bi, gens, st):
     i = bi[st, 0]
     if i == ub.shape[1]:
@@ -163,7 +163,7 @@ def _uniform(ub, bi, gens, st):
     return ub[st, i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _normal(nb, bi, gens, st):
     i = bi[st, 1]
     if i == nb.shape[1]:
@@ -173,7 +173,7 @@ def _normal(nb, bi, gens, st):
     return nb[st, i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _corr_next(s, iz, ihas, a, b, nb, bi, gens, st):
     """CorrelatedNormal.next: state z at s[iz], "has a value" at s[ihas]."""
     e = _normal(nb, bi, gens, st)
@@ -186,7 +186,7 @@ def _corr_next(s, iz, ihas, a, b, nb, bi, gens, st):
     return z
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _bernoulli(s, iz, ihas, prob, thr, a, b, ub, nb, bi, gens, st):
     """CorrelatedBernoulli.draw."""
     if a == 0.0:
@@ -194,7 +194,7 @@ def _bernoulli(s, iz, ihas, prob, thr, a, b, ub, nb, bi, gens, st):
     return _corr_next(s, iz, ihas, a, b, nb, bi, gens, st) < thr
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _pareto_raw(z):
     q = 0.5 * math.erfc(z * _SQRT1_2)
     if q <= 0.0:
@@ -203,7 +203,7 @@ def _pareto_raw(z):
     return v if v < PARETO_CLIP else PARETO_CLIP
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _standard(dist, z):
     if dist == 0:
         return math.erf(z * _SQRT1_2)
@@ -214,7 +214,7 @@ def _standard(dist, z):
     return 0.25 * z + 0.75 * (_pareto_raw(z) - PARETO_MEAN)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _delay(p, s, iz, ihas, nb, bi, gens, st):
     """DelayModel.draw (Link uses the constant delay, no draw, when the jitter is 0)."""
     sigma = p[P_SIGMA]
@@ -224,7 +224,7 @@ def _delay(p, s, iz, ihas, nb, bi, gens, st):
     return d if d > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lost(p, s, ub, nb, bi, gens):
     """The loss model's draw for the original (CorrelatedBernoulli.draw / GilbertElliott.lost / FourStateMarkov.lost)."""
     kind = int(p[P_LKIND])
@@ -257,7 +257,7 @@ def _lost(p, s, ub, nb, bi, gens):
     return st >= 3
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _next_probability(p, s):
     """The loss model's next_probability() (for the duplicate copy)."""
     kind = int(p[P_LKIND])
@@ -286,7 +286,7 @@ def _next_probability(p, s):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _schedule(p, s, t, d, ub, nb, bi, gens):
     """Link._schedule: the arrival time (s) of a copy that survived."""
     if p[P_ROON] != 0.0:
@@ -316,7 +316,7 @@ def _schedule(p, s, t, d, ub, nb, bi, gens):
     return arrival
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _loss_code(p, s):
     kind = int(p[P_LKIND])
     if kind == 2:

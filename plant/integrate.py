@@ -1,11 +1,19 @@
-"""Fixed-step RK4 for the fleet with tau held constant (zero-order hold) over a control sample."""
+"""Fixed-step RK4 for the fleet with tau held constant (zero-order hold) over a control sample.
+
+`rk4_hold` works in preallocated stage buffers with scalar loops (no array temporaries): per
+element it does exactly the operations of `fleet_xdot` and of the textbook array form
+`y + (h/6) (k1 + 2 k2 + 2 k3 + k4)`, in the same order, so its result is bit for bit that form's
+(`tests/test_plant.py` checks it). Vessels with a current or a restoring force take
+`plant.dynamics.nu_dot` itself.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-from plant.dynamics import fleet_xdot
+from fleet.kinematics import SINGULARITY_COS, PitchSingularityError
+from plant.dynamics import fleet_xdot, nu_dot
 
 
 @njit(cache=True)
@@ -24,6 +32,63 @@ def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _xdot_into(t, y, tau, m_diag, d_diag, restoring, dist, current, out):
+    """out = fleet_xdot(t, y, ...) without temporaries (same operations per element)."""
+    omega = dist[18]
+    plain_current = current[0] == 0.0 and current[1] == 0.0 and current[2] == 0.0
+    d0 = dist[0] * np.sin(omega * t + dist[6]) + dist[12]
+    d1 = dist[1] * np.sin(omega * t + dist[7]) + dist[13]
+    d2 = dist[2] * np.sin(omega * t + dist[8]) + dist[14]
+    d3 = dist[3] * np.sin(omega * t + dist[9]) + dist[15]
+    d4 = dist[4] * np.sin(omega * t + dist[10]) + dist[16]
+    d5 = dist[5] * np.sin(omega * t + dist[11]) + dist[17]
+    for i in range(y.shape[0]):
+        phi, theta, psi = y[i, 3], y[i, 4], y[i, 5]
+        u, v, w, p, q, r = y[i, 6], y[i, 7], y[i, 8], y[i, 9], y[i, 10], y[i, 11]
+        # eta_dot = J(eta) nu (fleet.kinematics.rotation_zyx, euler_rate_matrix, eta_dot)
+        cphi, sphi = np.cos(phi), np.sin(phi)
+        cth, sth = np.cos(theta), np.sin(theta)
+        cpsi, spsi = np.cos(psi), np.sin(psi)
+        r00 = cpsi * cth
+        r01 = -spsi * cphi + cpsi * sth * sphi
+        r02 = spsi * sphi + cpsi * cphi * sth
+        r10 = spsi * cth
+        r11 = cpsi * cphi + sphi * sth * spsi
+        r12 = -cpsi * sphi + sth * spsi * cphi
+        r20 = -sth
+        r21 = cth * sphi
+        r22 = cth * cphi
+        cth2 = np.cos(theta)
+        if abs(cth2) < SINGULARITY_COS:
+            raise PitchSingularityError("Euler-angle Jacobian T(phi, theta) is singular at theta = +-90 deg")
+        tth = np.sin(theta) / cth2
+        t01 = sphi * tth
+        t02 = cphi * tth
+        t21 = sphi / cth2
+        t22 = cphi / cth2
+        out[i, 0] = 0.0 + r00 * u + r01 * v + r02 * w
+        out[i, 1] = 0.0 + r10 * u + r11 * v + r12 * w
+        out[i, 2] = 0.0 + r20 * u + r21 * v + r22 * w
+        out[i, 3] = 0.0 + 1.0 * p + t01 * q + t02 * r
+        out[i, 4] = 0.0 + 0.0 * p + cphi * q + (-sphi) * r
+        out[i, 5] = 0.0 + 0.0 * p + t21 * q + t22 * r
+        if not plain_current or restoring[i, 0] != 0.0 or restoring[i, 1] != 0.0:
+            d = np.array([d0, d1, d2, d3, d4, d5])
+            out[i, 6:] = nu_dot(y[i, :6], y[i, 6:], tau[i], d, m_diag[i], d_diag[i], restoring[i], current)
+            continue
+        m = m_diag[i]
+        dd = d_diag[i]
+        m11, m22, m33, m44, m55, m66 = m[0], m[1], m[2], m[3], m[4], m[5]
+        # M^-1 (tau + d - C(nu) nu - D nu) (plant.dynamics.coriolis_times_nu, nu_dot)
+        out[i, 6] = (tau[i, 0] + d0 - (m33 * w * q - m22 * v * r) - dd[0] * u) / m11
+        out[i, 7] = (tau[i, 1] + d1 - (-m33 * w * p + m11 * u * r) - dd[1] * v) / m22
+        out[i, 8] = (tau[i, 2] + d2 - (m22 * v * p - m11 * u * q) - dd[2] * w) / m33
+        out[i, 9] = (tau[i, 3] + d3 - ((m33 - m22) * v * w + (m66 - m55) * q * r) - dd[3] * p) / m44
+        out[i, 10] = (tau[i, 4] + d4 - ((m11 - m33) * u * w + (m44 - m66) * p * r) - dd[4] * q) / m55
+        out[i, 11] = (tau[i, 5] + d5 - ((m22 - m11) * u * v + (m55 - m44) * p * q) - dd[5] * r) / m66
+
+
+@njit(cache=True)
 def rk4_hold(
     t: float,
     x: np.ndarray,
@@ -37,6 +102,51 @@ def rk4_hold(
     current: np.ndarray,
 ) -> np.ndarray:
     """Advance x (N x 12) from t by `substeps` RK4 steps of h seconds each, tau (N x 6) held."""
+    y = x.copy()
+    n, m = y.shape
+    k1 = np.empty((n, m))
+    k2 = np.empty((n, m))
+    k3 = np.empty((n, m))
+    k4 = np.empty((n, m))
+    z = np.empty((n, m))
+    tt = t
+    half = 0.5 * h
+    sixth = h / 6.0
+    for _ in range(substeps):
+        _xdot_into(tt, y, tau, m_diag, d_diag, restoring, dist, current, k1)
+        for i in range(n):
+            for c in range(m):
+                z[i, c] = y[i, c] + half * k1[i, c]
+        _xdot_into(tt + 0.5 * h, z, tau, m_diag, d_diag, restoring, dist, current, k2)
+        for i in range(n):
+            for c in range(m):
+                z[i, c] = y[i, c] + half * k2[i, c]
+        _xdot_into(tt + 0.5 * h, z, tau, m_diag, d_diag, restoring, dist, current, k3)
+        for i in range(n):
+            for c in range(m):
+                z[i, c] = y[i, c] + h * k3[i, c]
+        _xdot_into(tt + h, z, tau, m_diag, d_diag, restoring, dist, current, k4)
+        for i in range(n):
+            for c in range(m):
+                y[i, c] = y[i, c] + sixth * (k1[i, c] + 2.0 * k2[i, c] + 2.0 * k3[i, c] + k4[i, c])
+        tt = tt + h
+    return y
+
+
+@njit(cache=True)
+def rk4_hold_arrays(
+    t: float,
+    x: np.ndarray,
+    tau: np.ndarray,
+    h: float,
+    substeps: int,
+    m_diag: np.ndarray,
+    d_diag: np.ndarray,
+    restoring: np.ndarray,
+    dist: np.ndarray,
+    current: np.ndarray,
+) -> np.ndarray:
+    """The textbook array form of `rk4_hold` on `fleet_xdot` (the reference it is tested against)."""
     y = x.copy()
     tt = t
     for _ in range(substeps):

@@ -278,3 +278,24 @@ def test_zero_sigma_gives_zeros():
     nz = SensorNoise(sigma=np.zeros(12), seed=1, vessel=1)
     assert not nz.enabled
     assert np.array_equal(nz.draw(rows=7), np.zeros((7, 12)))
+
+
+def test_rk4_hold_equals_the_array_form_bit_for_bit():
+    """The allocation-free RK4 gives exactly the textbook array form's bits (disturbance, current,
+    restoring and substeps included)."""
+    from plant.integrate import rk4_hold, rk4_hold_arrays
+    from plant.params import PAPER_VESSEL, FleetPlantArrays
+
+    rng = np.random.default_rng(3)
+    n = 5
+    p = FleetPlantArrays.from_params([PAPER_VESSEL] * n)
+    for trial in range(20):
+        x = np.hstack([rng.normal(size=(n, 3)) * 10, rng.uniform(-1, 1, (n, 3)), rng.normal(size=(n, 6))])
+        tau = rng.normal(size=(n, 6)) * 100
+        dist = np.concatenate([rng.normal(size=6) * 100, rng.uniform(0, 3, 6), rng.normal(size=6), [1.3]])
+        current = rng.normal(size=3) if trial % 3 == 0 else np.zeros(3)
+        restoring = p.restoring.copy()
+        if trial % 4 == 1:
+            restoring[1] = [300.0, 290.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0]
+        args = (0.37 * trial, x, tau, 1e-3, 1 + trial % 3, p.m_diag, p.d_diag, restoring, dist, current)
+        assert np.array_equal(rk4_hold(*args), rk4_hold_arrays(*args))
