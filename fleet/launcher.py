@@ -293,6 +293,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
     restarts = Restarts(policy=args.restart, limit=args.max_restarts)
     stop = StopFlag()  # SIGTERM/SIGINT; safe against repeated signals
     mon = None
+    registry = None
     code = 0
     tty = sys.stderr.isatty()
     t_start = time.monotonic()
@@ -343,6 +344,11 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 ready = True
                 t_start = time.monotonic()
                 print(f"fleet ready run={rid} router={endpoint}", flush=True)
+                from fleet.runs import registered  # `fleet netem`/`fleet viewer` find this run without flags
+
+                registry = registered(run=rid, endpoint=mon_endpoint, mode=args.mode,
+                                      scenario=str(Path(args.scenario).resolve()))
+                registry.__enter__()
             if not ready and time.monotonic() > deadline:
                 print(f"fleet run: nodes not live after {args.start_timeout:.0f} s: "
                       f"{sorted(need - mon.live.snapshot())}", file=sys.stderr)
@@ -401,6 +407,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 code = EXIT_SLIPPED
         return code
     finally:
+        if registry is not None:
+            registry.__exit__(None, None, None)
         if mon is not None:
             mon.close()
         _stop_all(children)

@@ -14,6 +14,7 @@ import time
 
 from fleet import keys, wire
 from fleet.options import nonneg_int, positive_seconds, run_id
+from fleet.runs import RunLookupError, resolve_args
 from fleet.session import add_zenoh_args, config_from_args, open_session
 
 
@@ -26,7 +27,8 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--apply-at-step", type=nonneg_int, default=None, help="lockstep: the step to apply at")
     sh = sub.add_parser("show", help="print the current spec and link statistics")
     for q in (s, sh):
-        q.add_argument("--run", type=run_id, default="default", help="run id, [A-Za-z0-9_-]+")
+        q.add_argument("--run", type=run_id, default=None,
+                       help="run id, [A-Za-z0-9_-]+ (default: the one fleet running on this machine)")
         q.add_argument("--timeout", type=positive_seconds, default=5.0)
         add_zenoh_args(q)
     return p
@@ -61,6 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         link = words = ""
     prog = f"fleet netem {args.verb}"
+    try:
+        resolve_args(args)  # no --run/--connect: the fleet this machine runs (fleet/runs.py)
+    except RunLookupError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
     try:
         config = config_from_args(args)
     except Exception as exc:  # noqa: BLE001 - a bad endpoint, a non-loopback one without --allow-nonlocal, a bad --config

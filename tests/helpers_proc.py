@@ -209,7 +209,8 @@ class FleetRun:
     """
 
     def __init__(self, args: Sequence[str], tmp: Path, *, run_id: str | None = None, port: int | None = None,
-                 tag: str = "run") -> None:
+                 tag: str = "run", env: dict | None = None) -> None:
+        self.env = env
         self.run_id = run_id or new_run_id(tag)
         self.port = port or free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
@@ -224,7 +225,7 @@ class FleetRun:
 
     # ---- life cycle -----------------------------------------------------------------------
     def start(self) -> FleetRun:
-        self.proc = self.group.start(self.argv, log=self.err_path, stdout=self.out_path)
+        self.proc = self.group.start(self.argv, log=self.err_path, stdout=self.out_path, env=self.env)
         return self
 
     def __enter__(self) -> FleetRun:

@@ -39,6 +39,7 @@ from fleet import keys, wire
 from fleet.formation import shape_error, slot_offsets, undirected_edges
 from fleet.nodeutil import StopFlag
 from fleet.options import port_value, rate_hz
+from fleet.runs import live_runs, resolve_args
 from fleet.session import add_zenoh_args, config_from_args, declare_lockstep_publisher, open_session
 from viewer import validate as V
 
@@ -837,8 +838,9 @@ class ViewerNode:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet viewer", description="Attach a web viewer to a running fleet.")
-    p.add_argument("--run", default="default", help="run id (the fleet's --run)")
-    p.add_argument("--scenario", default=None, help="scenario file: graph, initial Delta and reference trajectory")
+    p.add_argument("--run", default=None, help="run id (the fleet's --run; default: the one fleet running here)")
+    p.add_argument("--scenario", default=None, help="scenario file: graph, initial Delta and reference trajectory "
+                   "(default: the registered run's)")
     p.add_argument("--reference", default=None, choices=("shared", "slots"),
                    help="reference mode of the formations this viewer sends (default: the scenario's)")
     p.add_argument("--port", type=port_value, default=8080, help="HTTP port of the viewer (default 8080)")
@@ -860,6 +862,9 @@ def start_viser(host: str, port: int):
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        resolve_args(args)  # no --run/--connect: the fleet this machine runs (fleet/runs.py)
+        if args.scenario is None:
+            args.scenario = next((r["scenario"] for r in live_runs() if r["run"] == args.run), None)
         keys.validate_run(args.run)
         config = config_from_args(args)
         config.insert_json5("downsampling", json.dumps(ingress_downsampling(args.run)))
