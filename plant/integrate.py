@@ -9,6 +9,8 @@ element it does exactly the operations of `fleet_xdot` and of the textbook array
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -31,17 +33,29 @@ def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True, inline="always")
+def _dist_k(dist, k, wt):
+    """Component k of plant.dynamics.disturbance: amplitude * sin(wt + phase) + constant (N, N m).
+
+    With amplitude +0 and a constant that is not -0 the result is the constant's (+0 for 0) whatever
+    the sine, so the sine is skipped (the nominal case): the same bits as the array form."""
+    amp, c = dist[k], dist[12 + k]
+    if amp == 0.0 and math.copysign(1.0, amp) > 0.0 and math.copysign(1.0, c) > 0.0 and math.isfinite(wt + dist[6 + k]):
+        return c + 0.0
+    return amp * np.sin(wt + dist[6 + k]) + c
+
+
 @njit(cache=True)
 def _xdot_into(t, y, tau, m_diag, d_diag, restoring, dist, current, out):
     """out = fleet_xdot(t, y, ...) without temporaries (same operations per element)."""
     omega = dist[18]
     plain_current = current[0] == 0.0 and current[1] == 0.0 and current[2] == 0.0
-    d0 = dist[0] * np.sin(omega * t + dist[6]) + dist[12]
-    d1 = dist[1] * np.sin(omega * t + dist[7]) + dist[13]
-    d2 = dist[2] * np.sin(omega * t + dist[8]) + dist[14]
-    d3 = dist[3] * np.sin(omega * t + dist[9]) + dist[15]
-    d4 = dist[4] * np.sin(omega * t + dist[10]) + dist[16]
-    d5 = dist[5] * np.sin(omega * t + dist[11]) + dist[17]
+    d0 = _dist_k(dist, 0, omega * t)
+    d1 = _dist_k(dist, 1, omega * t)
+    d2 = _dist_k(dist, 2, omega * t)
+    d3 = _dist_k(dist, 3, omega * t)
+    d4 = _dist_k(dist, 4, omega * t)
+    d5 = _dist_k(dist, 5, omega * t)
     for i in range(y.shape[0]):
         phi, theta, psi = y[i, 3], y[i, 4], y[i, 5]
         u, v, w, p, q, r = y[i, 6], y[i, 7], y[i, 8], y[i, 9], y[i, 10], y[i, 11]

@@ -281,8 +281,8 @@ def test_zero_sigma_gives_zeros():
 
 
 def test_rk4_hold_equals_the_array_form_bit_for_bit():
-    """The allocation-free RK4 gives exactly the textbook array form's bits (disturbance, current,
-    restoring and substeps included)."""
+    """The allocation-free RK4 gives exactly the textbook array form's bits (disturbance or none,
+    current, restoring and substeps included)."""
     from plant.integrate import rk4_hold, rk4_hold_arrays
     from plant.params import PAPER_VESSEL, FleetPlantArrays
 
@@ -294,6 +294,9 @@ def test_rk4_hold_equals_the_array_form_bit_for_bit():
         tau = rng.normal(size=(n, 6)) * 100
         dist = np.concatenate([rng.normal(size=6) * 100, rng.uniform(0, 3, 6), rng.normal(size=6), [1.3]])
         current = rng.normal(size=3) if trial % 3 == 0 else np.zeros(3)
+        if trial % 5 == 2:  # the nominal case: no periodic part (the sine is skipped), constant 0 or not
+            dist[:6] = 0.0
+            dist[12:18] = 0.0 if trial % 2 else dist[12:18]
         restoring = p.restoring.copy()
         if trial % 4 == 1:
             restoring[1] = [300.0, 290.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0]
