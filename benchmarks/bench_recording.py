@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -53,9 +55,33 @@ def engine_part(tmp: Path) -> dict:
             "us_per_vessel_step": cpu / (res.steps * run.n) * 1e6, "record_over_engine": wall / res.wall_s}
 
 
-def fleet_run(args: list[str]) -> tuple[dict, str]:
-    r = subprocess.run(FLEET + ["run", str(PAPER), *args, "--json", "--keep-logs"], capture_output=True, text=True,
-                       cwd=ROOT, timeout=3600)
+def _sample_recorder_rss(proc: subprocess.Popen, out: list[tuple[float, int]]) -> None:
+    """Every 0.5 s: (time, RSS bytes) of the launcher's recorder child, until the launcher exits."""
+    import psutil
+
+    while proc.poll() is None:
+        try:
+            for c in psutil.Process(proc.pid).children(recursive=True):
+                if "record" in c.cmdline()[3:4]:
+                    out.append((time.monotonic(), c.memory_info().rss))
+        except psutil.Error:
+            pass
+        time.sleep(0.5)
+
+
+def fleet_run(args: list[str], rss: list[tuple[float, int]] | None = None) -> tuple[dict, str]:
+    import threading
+
+    proc = subprocess.Popen(FLEET + ["run", str(PAPER), *args, "--json", "--keep-logs"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    th = None
+    if rss is not None:
+        th = threading.Thread(target=_sample_recorder_rss, args=(proc, rss), daemon=True)
+        th.start()
+    stdout, stderr = proc.communicate(timeout=3600)
+    if th is not None:
+        th.join()
+    r = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
     if r.returncode != 0:
         raise SystemExit(f"fleet run failed ({r.returncode}):\n{r.stderr[-3000:]}")
     m = re.search(r"node logs and result.npz in (\S+)", r.stderr)
@@ -71,14 +97,23 @@ def run_part(tmp: Path, *, t_end: float, rate: float) -> dict:
     base = ["--t-end", str(t_end), "--control-rate", str(rate)]
     plain, _ = fleet_run(base)
     f = tmp / "run.mcap"
-    rec, log = fleet_run([*base, "--record", str(f)])
-    m = re.search(r"\((\d+) bytes, (\d+) messages\).*missing: (\d+).*cpu ([\d.]+) s, max rss (\d+) KiB", log)
+    samples: list[tuple[float, int]] = []
+    rec, log = fleet_run([*base, "--record", str(f)], samples)
+    # RSS growth over the run: the median of the last third of the samples minus that of the first third
+    third = max(1, len(samples) // 3)
+    growth = (float(np.median([b for _, b in samples[-third:]])) - float(np.median([b for _, b in samples[:third]]))
+              if len(samples) >= 3 else float("nan"))
+    m = re.search(r"\((\d+) bytes, (\d+) messages\).*missing: (\d+).*cpu ([\d.]+) s, max rss (\d+) KiB, "
+                  r"rss at the first state (\d+) KiB, at the end (\d+) KiB", log)
     if not m:
         raise SystemExit(f"no recorder summary line in its log:\n{log[-2000:]}")
     size, msgs, missing, cpu, rss = int(m.group(1)), int(m.group(2)), int(m.group(3)), float(m.group(4)), int(m.group(5))
+    rss_first, rss_end = int(m.group(6)), int(m.group(7))
     return {"t_end": t_end, "rate_hz": rate, "wall_s_plain": plain["wall_s"], "wall_s_recorded": rec["wall_s"],
             "recorder_cpu_s": cpu, "recorder_cpu_per_sim_s": cpu / t_end, "recorder_max_rss_kib": rss,
             "bytes": size, "bytes_per_sim_s": size / t_end, "messages": msgs, "missing": missing,
+            "rss_samples": len(samples), "rss_growth_mib": growth / 2**20,
+            "rss_first_state_mib": rss_first / 1024, "rss_end_mib": rss_end / 1024,
             "metrics_equal": all(plain[k] == rec[k] for k in ("rms_consensus_error", "peak_tau", "control_energy"))}
 
 
@@ -102,7 +137,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"fleet run lockstep {r['rate_hz']:g} Hz, {r['t_end']:g} s: wall {r['wall_s_plain']:.2f} s plain, "
                   f"{r['wall_s_recorded']:.2f} s recorded; recorder cpu {r['recorder_cpu_s']:.2f} s "
                   f"({r['recorder_cpu_per_sim_s']:.3f} s per simulated s), max rss {r['recorder_max_rss_kib'] / 1024:.0f} "
-                  f"MiB; {r['bytes'] / 1e6:.2f} MB = {r['bytes_per_sim_s'] / 1e3:.1f} kB per simulated s, "
+                  f"MiB (RSS at the first state {r['rss_first_state_mib']:.0f} MiB, at the end "
+                  f"{r['rss_end_mib']:.0f} MiB; sampled from its start: +{r['rss_growth_mib']:.1f} MiB); "
+                  f"{r['bytes'] / 1e6:.2f} MB = {r['bytes_per_sim_s'] / 1e3:.1f} kB per simulated s, "
                   f"{r['messages']} messages, {r['missing']} per-step messages missing; "
                   f"metrics equal: {r['metrics_equal']}")
             out["run"] = r

@@ -38,6 +38,13 @@ from fleet.recording import FLUSH_S, VISUAL_HZ, RecordingError, RecordingWriter,
 PER_STEP_LEAVES = ("state", "tau", "tx", "rx")
 
 
+def _rss() -> int:
+    """This process's resident set size, bytes."""
+    import psutil
+
+    return int(psutil.Process().memory_info().rss)
+
+
 class StepCount:
     """The steps received on one key: a bit per step (1 MiB covers 8 M steps), so duplicates and
     gaps are told apart from the messages' own step numbers."""
@@ -87,13 +94,19 @@ class Recorder:
         self.first_wall: float | None = None
         self.last_wall: float | None = None
         self.first_step = self.last_step = -1
+        self.rss_first: int | None = None
+        """RSS (bytes) when the first state arrived: against the end, the recorder's memory growth"""
         self._pending: dict[int, np.ndarray] = {}
         self._pending_n: dict[int, int] = {}
         self._traj = None
-        if run is not None:
+        self._reference_all = None
+        if run is not None:  # imported (and its compiled code loaded) before the run, not at its first step
+            from fleet.engine import reference_all
             from fleet.reference import pack
 
             self._traj = pack(run.scenario.trajectory)
+            self._reference_all = reference_all
+            reference_all(self._traj, run.offsets, 0.0)
 
     def on_message(self, key: str, payload: bytes) -> None:
         before = self.dec.dropped
@@ -131,7 +144,9 @@ class Recorder:
 
     def _state(self, msg: wire.VesselState) -> None:
         self.w.truth(vessel=msg.vessel, step=msg.step, t=msg.t, wall=msg.wall, eta=list(msg.eta), nu=list(msg.nu),
-                     eta_meas=list(msg.eta_meas), nu_meas=list(msg.nu_meas))
+                     eta_meas=list(msg.eta_meas), nu_meas=list(msg.nu_meas), written=time.time())
+        if self.first_wall is None:
+            self.rss_first = _rss()
         if self.first_wall is None or msg.step < self.first_step:
             self.first_wall, self.first_step = msg.wall, msg.step
         if msg.step >= self.last_step:
@@ -154,10 +169,8 @@ class Recorder:
             self._pending_n.pop(k)
             if self.w.visual_due(msg.t):
                 eta_d = None
-                if self._traj is not None:
-                    from fleet.engine import reference_all
-
-                    eta_d = reference_all(self._traj, self.run.offsets, float(msg.t))[:, 0]
+                if self._reference_all is not None:
+                    eta_d = self._reference_all(self._traj, self.run.offsets, float(msg.t))[:, 0]
                 self.w.scene(t=msg.t, eta=rows, eta_d=eta_d)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
@@ -292,8 +305,11 @@ def main(argv: list[str] | None = None) -> int:
                 item = inbox.get(timeout=0.05)
                 if item is not None:
                     rec.on_message(*item)
-                    for k, p in inbox.drain():
+                    for j, (k, p) in enumerate(inbox.drain()):
                         rec.on_message(k, p)
+                        if j % 256 == 255 and time.monotonic() >= next_flush:  # a backlog: keep the bound
+                            writer.flush()
+                            next_flush = time.monotonic() + args.flush_s
                 while True:
                     try:
                         rec.on_liveliness(*alive.get_nowait())
@@ -316,7 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     size = Path(args.file).stat().st_size if Path(args.file).exists() else 0
     print(f"fleet record: {args.file} written ({size} bytes, {sum(writer.counts.values())} messages); per-step "
           f"messages missing: {lost}; malformed dropped: {sum(counts['dropped'].values())}; "
-          f"cpu {ru.ru_utime + ru.ru_stime:.3f} s, max rss {ru.ru_maxrss} KiB", file=sys.stderr)
+          f"cpu {ru.ru_utime + ru.ru_stime:.3f} s, max rss {ru.ru_maxrss} KiB, rss at the first state "
+          f"{(rec.rss_first or 0) // 1024} KiB, at the end {_rss() // 1024} KiB", file=sys.stderr)
     return 0
 
 

@@ -31,8 +31,10 @@ topic and, from a fleet, received vs published by step numbers; at close).
 
 Loss bound after SIGKILL of a writer: the file is readable up to its last complete chunk; the
 writer closes a chunk when it reaches ``chunk_bytes`` (uncompressed) or on ``flush()``, which
-``fleet record`` calls every FLUSH_S of wall time, so at most the last min(FLUSH_S of wall time,
-chunk_bytes of records) is lost (plus what the node had received but not yet written).
+``fleet record`` calls every FLUSH_S of wall time (also inside a backlog, every 256 messages), so
+what it wrote more than FLUSH_S before the kill is in the file: at most the last min(FLUSH_S of wall
+time, chunk_bytes of records) of what it wrote is lost, plus what it had received but not yet
+written (its backlog: ``written - wall`` of /vessel/<i>/truth shows the lag).
 """
 
 from __future__ import annotations
@@ -86,6 +88,9 @@ class Truth(msgspec.Struct, kw_only=True):
     eta_meas: list[float] | None = None
     """measured pose (a fleet's plant; null from the engine)"""
     nu_meas: list[float] | None = None
+    written: float | None = None
+    """wall clock when the recorder wrote it (`fleet record`; null from the engine): its lag is
+    written - wall"""
 
 
 class ControlRec(msgspec.Struct, kw_only=True):
@@ -264,10 +269,11 @@ class RecordingWriter:
 
     # ---- records
     def truth(self, *, vessel: int, step: int, t: float, wall: float, eta: list[float], nu: list[float],
-              eta_meas: list[float] | None = None, nu_meas: list[float] | None = None) -> None:
+              eta_meas: list[float] | None = None, nu_meas: list[float] | None = None,
+              written: float | None = None) -> None:
         """Vessel ``vessel``'s true state at control step ``step`` (sim time t, s)."""
         self._log_json(topic_truth(vessel), Truth(step=step, t=t, wall=wall, eta=eta, nu=nu, eta_meas=eta_meas,
-                                                  nu_meas=nu_meas), t)
+                                                  nu_meas=nu_meas, written=written), t)
 
     def control(self, *, vessel: int, step: int, t: float, wall: float, tau: list[float],
                 v_hat: list[float] | None = None, z: list[float] | None = None) -> None:

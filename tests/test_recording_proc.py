@@ -106,8 +106,11 @@ def test_recorder_sigkill_sigterm_fleet_unaffected(tmp_path):
     assert not rec0.complete
     truth = rec0.json("/vessel/1/truth")
     assert [m["step"] for m in truth] == list(range(len(truth)))
-    lost_wall = t_kill - truth[-1]["wall"]
-    # the bound: FLUSH_S of wall time (a chunk closes at least that often) + the recorder's backlog
-    assert lost_wall <= FLUSH_S + 1.0, (lost_wall, len(truth))
+    # the bound: what the recorder wrote more than FLUSH_S before the kill is in the file (a chunk
+    # closes at least that often); 0.5 s for its loop's turn on a busy machine. Its backlog (what
+    # it had received, not yet written) comes on top: written - wall, reported here.
+    lost_wall = t_kill - truth[-1]["written"]
+    lag = max(m["written"] - m["wall"] for m in truth)
+    assert lost_wall <= FLUSH_S + 0.5, (lost_wall, lag, len(truth))
     part = _report(f0, tmp_path / "p0", "--partial")
     assert part["sim_s"] == pytest.approx(min(len(rec0.messages[f"/vessel/{i}/truth"]) for i in range(1, 5)) / 100)
