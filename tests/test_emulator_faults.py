@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import threading
 import time
@@ -260,9 +261,9 @@ def test_frozen_agent_is_lost_then_rejoins_realtime(tmp_path):
 def _new_pid(fr, words: tuple[str, ...], old: int) -> int | None:
     try:
         p = fr.node(*words)
-    except LookupError:
+        return p.pid if p.pid != old and p.status() != psutil.STATUS_ZOMBIE else None
+    except (LookupError, psutil.Error):  # not started yet, or the old one (a zombie) found first
         return None
-    return p.pid if p.pid != old and p.status() != psutil.STATUS_ZOMBIE else None
 
 
 def test_killed_agent_is_restarted_and_the_formation_recovers_realtime(tmp_path):
@@ -311,3 +312,63 @@ def test_killed_agent_is_restarted_and_the_formation_recovers_realtime(tmp_path)
     print(f"\nagent 3 restarted: lost at {dep[0]['lost_t']:.2f} s, rejoined at {t_back:.2f} s (sim); |e| {peak:.2f} "
           f"after the rejoin, {final:.3f} at {t[-1]:.1f} s; late steps {100 * rep['late_ratio']:.1f} %")
     assert final < 0.5 * peak, f"|e| did not fall back: {peak:.3f} after the rejoin, {final:.3f} at the end"
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+@pytest.mark.parametrize("role", ["plant", "netem", "router"])
+def test_a_killed_core_node_ends_the_run_clearly(tmp_path, role, mode):
+    """SIGKILL of the plant, the netem node or the router mid-run (no --restart): the launcher says
+    which node died, exits 1, and nothing is left running or bound (issue 10: the crash cases)."""
+    args = [str(PAPER), "--mode", mode, "--control-rate", "100", "--t-end", "600", "--allow-slip"]
+    if mode == "lockstep":
+        args += ["--pace", "1"]
+    with fleet_run(args, tmp_path, tag=f"kill-{role}") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: w.newest_step(1) >= 50, timeout=run_deadline(0.5), what="the run to go")
+        pids = {p.pid for p in fr.nodes()}
+        words = ("fleet.router",) if role == "router" else ("fleet.cli", role)
+        victim = fr.node(*words)
+        t0 = time.monotonic()
+        victim.send_signal(signal.SIGKILL)
+        rc = fr.wait(timeout=60)
+        dt = time.monotonic() - t0
+        left = [p for p in map(_proc, pids) if p is not None]
+    print(f"\n{role} killed ({mode}): launcher exited {rc} after {1e3 * dt:.0f} ms")
+    assert rc == 1, fr.diagnostics()
+    assert re.search(rf"(node|the) {role} exited with code -9", fr.stderr()), fr.stderr()[-2000:]
+    assert "Traceback" not in fr.stderr().split("exited with code")[0]
+    assert left == [], f"left running: {[p.cmdline()[2:4] for p in left]}"
+    assert procs_with(fr.run_id) == []
+    wait_until(lambda: port_is_free(fr.port), timeout=30, what=f"port {fr.port} to be free")
+
+
+def test_a_killed_netem_is_restarted_and_the_links_carry_again_realtime(tmp_path):
+    """`--restart on-failure`: the netem node dies (a total outage: every agent's neighbours go
+    stale), is started again, and the links deliver poses again; the run ends normally."""
+    args = [str(PAPER), "--mode", "realtime", "--control-rate", "100", "--t-end", "60", "--forever",
+            "--restart", "on-failure", "--json", "--allow-slip"]
+    with fleet_run(args, tmp_path, tag="netem-restart") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            from fleet import keys
+
+            got: list[int] = []
+            sub = s.declare_subscriber(keys.pose_rx(run=fr.run_id, vessel=1), lambda smp: got.append(1))
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: w.newest_step(1) >= 50, timeout=run_deadline(0.5), what="the run to go")
+            old = fr.node("fleet.cli", "netem")
+            old.send_signal(signal.SIGKILL)
+            wait_until(lambda: _new_pid(fr, ("fleet.cli", "netem"), old.pid), timeout=60,
+                       what="the launcher to start netem again")
+            n0 = len(got)
+            wait_until(lambda: len(got) > n0 + 50, timeout=START_S,
+                       what="agent 1 to receive pose bundles from the restarted netem")
+            sub.undeclare()
+        fr.proc.send_signal(signal.SIGINT)
+        rc = fr.wait(timeout=60)
+    assert rc == 130, fr.diagnostics()
+    rep = fr.json()
+    assert [r["node"] for r in rep["restarts"]] == ["netem"], rep["restarts"]
+    assert rep["dead_agents"] == []
