@@ -226,6 +226,7 @@ class RecordingWriter:
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
             raise RecordingError(f"{self.path}: cannot write: {exc}") from None
         self._channels: dict[str, Any] = {}
+        self._logs: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self._visual_dt = 1.0 / visual_hz
         self._next_visual = 0.0
@@ -264,8 +265,12 @@ class RecordingWriter:
         return ch
 
     def _log_json(self, topic: str, rec: Any, t: float) -> None:
-        self._json_channel(topic, type(rec)).log(_enc.encode(rec), log_time=_ns(t))
-        self.counts[topic] = self.counts.get(topic, 0) + 1
+        log = self._logs.get(topic)
+        if log is None:  # the SDK's BaseChannel.log(bytes, log_time): the wrapper's checks once, here
+            log = self._logs[topic] = self._json_channel(topic, type(rec)).base.log
+            self.counts[topic] = 0
+        log(_enc.encode(rec), max(0, int(round(t * 1e9))))
+        self.counts[topic] += 1
 
     # ---- records
     def truth(self, *, vessel: int, step: int, t: float, wall: float, eta: list[float], nu: list[float],
