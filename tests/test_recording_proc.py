@@ -114,3 +114,23 @@ def test_recorder_sigkill_sigterm_fleet_unaffected(tmp_path):
     assert lost_wall <= FLUSH_S + 0.5, (lost_wall, lag, len(truth))
     part = _report(f0, tmp_path / "p0", "--partial")
     assert part["sim_s"] == pytest.approx(min(len(rec0.messages[f"/vessel/{i}/truth"]) for i in range(1, 5)) / 100)
+
+
+def test_demo_record_is_finalised_when_the_demo_stops(tmp_path):
+    """fleet demo --record (realtime fleet + viewer): SIGTERM to the demo finalises the recording."""
+    from helpers_proc import ProcGroup, free_port
+
+    f = tmp_path / "demo.mcap"
+    group = ProcGroup()
+    try:
+        demo = group.start(FLEET + ["demo", "--port", str(free_port()), "--record", str(f)], log=tmp_path / "demo.log")
+        wait_until(lambda: group.track() or _steps(f) >= 100 or demo.poll() is not None, timeout=run_deadline(10.0),
+                   interval=0.2, what="the demo's recording")
+        assert demo.poll() is None, (tmp_path / "demo.log").read_text()[-3000:]
+        demo.send_signal(signal.SIGTERM)
+        assert demo.wait(timeout=START_S) == 0, (tmp_path / "demo.log").read_text()[-3000:]
+    finally:
+        group.cleanup()
+    rec = read_recording(f)
+    assert rec.complete and len(rec.messages["/vessel/1/truth"]) >= 100
+    assert json.loads(rec.run["options"])["mode"] == "realtime"

@@ -60,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=rate_hz, default=20.0, help="scene update rate of the viewer, Hz (default 20)")
     p.add_argument("--no-trails", dest="trails", action="store_false", help="start with the trails hidden")
     p.add_argument("--router-port", type=port_value, default=None, help="router port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="record the fleet to an MCAP file (fleet run --record: finalised when the demo stops)")
     p.add_argument("--ready-timeout", type=positive_seconds, default=READY_TIMEOUT_S, help="seconds to wait for the fleet")
     return p
 
@@ -147,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         fleet_argv += ["--control-rate", str(args.control_rate)]
     if args.mode == "lockstep" and args.pace:
         fleet_argv += ["--pace", repr(args.pace)]
+    if args.record:
+        fleet_argv += ["--record", str(Path(args.record).resolve())]
 
     # the viewer's one-off work (imports, compiled trajectory, meshes, the web server) before the
     # fleet starts: a realtime fleet must not be starved of CPU in its first seconds
