@@ -7,7 +7,12 @@
 2. Scaling: N = 4, 16, 64 vessels on a ring graph, b_i = 1, a ring formation (10 m between
    neighbours, slot references), record_theta=False.
 3. Baseline measured in the same run: one plain-numpy (not compiled) vectorised RK4 step of the same
-   6-DOF model for 4 vessels (ms per step), against the engine's whole closed-loop step for 4 vessels.
+   6-DOF model for 4 vessels (ms per step), against the engine's whole closed-loop step for 4 vessels
+   (target >= 50x), and the per-vessel-step cost at N = 64 against N = 4 (target <= 1.2x).
+4. Links: the paper's 20 s run with ideal links against the same run with a link model and a stale
+   policy (`fleet sim --netem` semantics: a LinkBus in sim time), compiled and on the per-sample
+   Python reference path (`simulate(..., compiled=False)`); median of 3 CPU times, ratio to ideal
+   (target <= 1.2x).
 
 Everything runs after a warm-up (numba compile or cache load). Total runtime well under 2 minutes.
 """
@@ -106,16 +111,58 @@ def numpy_baseline(n: int = 4, steps: int = 3000) -> tuple[float, float]:
     return (time.perf_counter() - t0) / steps * 1e3, (time.process_time() - c0) / steps * 1e3
 
 
-def timed(run, *, record_theta: bool = True, repeat: int = 1):
-    """(result with the best wall time, its CPU seconds): CPU time is robust to other load on the cores."""
+def timed(run, *, record_theta: bool = True, repeat: int = 1, links=None, stale=None, compiled: bool = True):
+    """(result with the best wall time, its CPU seconds): CPU time is robust to other load on the cores.
+
+    links: a callable making a fresh link model per repeat (None: ideal links)."""
     best, best_cpu = None, None
     for _ in range(repeat):
         c0 = time.process_time()
-        res = simulate(run, record_theta=record_theta)
+        res = simulate(run, record_theta=record_theta, links=None if links is None else links(), stale=stale,
+                       compiled=compiled)
         cpu = time.process_time() - c0
         if best is None or res.wall_s < best.wall_s:
             best, best_cpu = res, cpu
     return best, best_cpu
+
+
+LINK_CASES = (
+    ("delay 50ms loss 10%", "hold"),
+    ("delay 50ms loss 10%", "predict"),
+    ("delay 30ms 10ms duplicate 5% loss gemodel 5% 20% reorder 10%", "drop"),
+)
+
+
+def links_section(sc, *, quick: bool) -> None:
+    """Section 4 of the module docstring."""
+    import statistics
+
+    from agents.neighbours import StalePolicy
+    from fleet.linkbus import LinkBus
+    from netem.spec import parse_netem_spec
+
+    t_end = 5.0 if quick else 20.0
+    run = configure(sc, controller="blc", t_end=t_end)
+
+    def bus(text):
+        return lambda: LinkBus(spec=parse_netem_spec(text), n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
+
+    def med(**kw) -> float:
+        return statistics.median(timed(run, **kw)[1] for _ in range(3))
+
+    print(f"\nlinks: paper, blc, {t_end:g} s at 1 kHz; CPU s, median of 3; ratio to ideal links (target <= 1.2x)")
+    ideal = med()
+    print(f"{'ideal links':<70} {ideal:7.3f} s   1.00x")
+    for text, policy in LINK_CASES:
+        stale = StalePolicy.from_table(policy=policy, timeout=0.5)
+        cpu = med(links=bus(text), stale=stale)
+        print(f"{f'{text} / {policy}, compiled':<70} {cpu:7.3f} s   {cpu / ideal:.2f}x")
+    text, policy = LINK_CASES[0]
+    stale = StalePolicy.from_table(policy=policy, timeout=0.5)
+    ref = statistics.median(timed(configure(sc, controller="blc", t_end=min(t_end, 5.0)), links=bus(text), stale=stale,
+                                  compiled=False)[1] for _ in range(1 if quick else 2)) * t_end / min(t_end, 5.0)
+    print(f"{f'{text} / {policy}, per-sample Python reference path':<70} {ref:7.3f} s   {ref / ideal:.2f}x "
+          f"(timed over {min(t_end, 5.0):g} s, scaled)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -154,15 +201,20 @@ def main(argv: list[str] | None = None) -> int:
     print("\nscaling: ring graph, b_i = 1, ring formation (slots), blc, record_theta=False")
     print(f"{'N':>4} {'sim s':>6} {'wall s':>8} {'RTF':>7} {'RTF cpu':>8} {'us/step':>8} {'us/vessel-step':>15} {'diverged':>9}")
     per_step_4 = None
+    per_vessel: dict[int, float] = {}
     durations = {4: 20.0, 16: 10.0, 64: 2.0} if not args.quick else {4: 5.0, 16: 2.0, 64: 0.5}
     for n, t_end in durations.items():
         run = configure(rings[n], controller="blc", t_end=t_end)
-        res, cpu = timed(run, record_theta=False)
+        res, cpu = timed(run, record_theta=False, repeat=3 if n == 4 else 1)
         us = res.wall_s / res.steps * 1e6
         if n == 4:
             per_step_4 = (us / 1e3, cpu / res.steps * 1e3)
         print(f"{n:>4} {t_end:6.1f} {res.wall_s:8.3f} {t_end / res.wall_s:7.1f} {t_end / cpu:8.1f} {us:8.1f} "
               f"{us / n:15.2f} {str(res.diverged):>9}")
+        per_vessel[n] = cpu / res.steps / n
+    print(f"per-vessel-step CPU cost N = 64 / N = 4: {per_vessel[64] / per_vessel[4]:.2f}x  (target <= 1.2x)")
+
+    links_section(sc, quick=args.quick)
 
     base_wall, base_cpu = numpy_baseline(4)
     eng_wall, eng_cpu = per_step_4
@@ -170,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'':30} {'wall ms':>9} {'cpu ms':>9}")
     print(f"{'numpy RK4 plant step':30} {base_wall:9.4f} {base_cpu:9.4f}   (plant only; RTF at 1 kHz {1.0 / base_cpu:.1f} cpu)")
     print(f"{'engine closed-loop step':30} {eng_wall:9.4f} {eng_cpu:9.4f}   (4 agents' control + plant)")
-    print(f"{'ratio numpy / engine':30} {base_wall / eng_wall:8.1f}x {base_cpu / eng_cpu:8.1f}x")
+    print(f"{'ratio numpy / engine':30} {base_wall / eng_wall:8.1f}x {base_cpu / eng_cpu:8.1f}x   (target >= 50x)")
     print(f"\ntotal benchmark time {time.perf_counter() - t_start:.1f} s")
     return 0
 

@@ -89,9 +89,10 @@ class LinkKernel:
     def __init__(self, spec: LinkSpec, *, seed: int, size_bytes: int = 128) -> None:
         children = np.random.SeedSequence(int(seed)).spawn(len(_STREAMS))
         self.gens = tuple(np.random.Generator(np.random.PCG64(c)) for c in children)
-        self.ub = np.zeros((len(_STREAMS), BLOCK))
-        self.nb = np.zeros((len(_STREAMS), BLOCK))
-        self.bi = np.full((len(_STREAMS), 2), BLOCK, dtype=np.int64)  # block index == BLOCK: empty
+        # per stream two blocks of uniforms and of normals; cnt = [u used, u drawn, n used, n drawn]
+        self.ub = np.zeros((len(_STREAMS), 2 * BLOCK))
+        self.nb = np.zeros((len(_STREAMS), 2 * BLOCK))
+        self.cnt = np.zeros((len(_STREAMS), 4), dtype=np.int64)
         self.p = np.zeros(39)
         self.s = np.zeros(14)
         self.s[S_TAIL] = -math.inf
@@ -150,33 +151,38 @@ class LinkKernel:
         """Send one message at every ``t = k h`` (s), k = k0..k1-1, writing index k of the outputs:
         arr0/arr1 (float64, s) the original's and the duplicate's arrival (inf: none or lost),
         flags (int8) and loss_state (int8, see ``loss_state_name``)."""
-        _send_run(self.p, self.s, self.ub, self.nb, self.bi, self.gens, k0, k1, h, arr0, arr1, flags, loss_state)
+        _send_run(self.p, self.s, self.ub, self.nb, self.cnt, self.gens, k0, k1, h, arr0, arr1, flags, loss_state)
 
 
 @njit(cache=True, inline="always")
-def _uniform(ub, bi, gens, st):
-    i = bi[st, 0]
-    if i == ub.shape[1]:
-        ub[st, :] = gens[st].random(ub.shape[1])
-        i = 0
-    bi[st, 0] = i + 1
-    return ub[st, i]
+def _uniform(ub, bi, need, st):
+    """The stream's next uniform; if its blocks are used up, flag the refill in `need` (the send is
+    then rolled back, the block drawn, and the send done again: `_send_run`)."""
+    used = bi[st, 0]
+    if used == bi[st, 1]:
+        if need[0] == 0:
+            need[0] = 1 + 2 * st
+        return 0.5
+    bi[st, 0] = used + 1
+    return ub[st, used % ub.shape[1]]
 
 
 @njit(cache=True, inline="always")
-def _normal(nb, bi, gens, st):
-    i = bi[st, 1]
-    if i == nb.shape[1]:
-        nb[st, :] = gens[st].standard_normal(nb.shape[1])
-        i = 0
-    bi[st, 1] = i + 1
-    return nb[st, i]
+def _normal(nb, bi, need, st):
+    """The stream's next standard normal (see `_uniform`)."""
+    used = bi[st, 2]
+    if used == bi[st, 3]:
+        if need[0] == 0:
+            need[0] = 2 + 2 * st
+        return 0.0
+    bi[st, 2] = used + 1
+    return nb[st, used % nb.shape[1]]
 
 
 @njit(cache=True, inline="always")
-def _corr_next(s, iz, ihas, a, b, nb, bi, gens, st):
+def _corr_next(s, iz, ihas, a, b, nb, bi, need, st):
     """CorrelatedNormal.next: state z at s[iz], "has a value" at s[ihas]."""
-    e = _normal(nb, bi, gens, st)
+    e = _normal(nb, bi, need, st)
     if s[ihas] == 0.0 or a == 0.0:
         z = e
     else:
@@ -187,11 +193,11 @@ def _corr_next(s, iz, ihas, a, b, nb, bi, gens, st):
 
 
 @njit(cache=True, inline="always")
-def _bernoulli(s, iz, ihas, prob, thr, a, b, ub, nb, bi, gens, st):
+def _bernoulli(s, iz, ihas, prob, thr, a, b, ub, nb, bi, need, st):
     """CorrelatedBernoulli.draw."""
     if a == 0.0:
-        return _uniform(ub, bi, gens, st) < prob
-    return _corr_next(s, iz, ihas, a, b, nb, bi, gens, st) < thr
+        return _uniform(ub, bi, need, st) < prob
+    return _corr_next(s, iz, ihas, a, b, nb, bi, need, st) < thr
 
 
 @njit(cache=True, inline="always")
@@ -215,23 +221,23 @@ def _standard(dist, z):
 
 
 @njit(cache=True, inline="always")
-def _delay(p, s, iz, ihas, nb, bi, gens, st):
+def _delay(p, s, iz, ihas, nb, bi, need, st):
     """DelayModel.draw (Link uses the constant delay, no draw, when the jitter is 0)."""
     sigma = p[P_SIGMA]
     if sigma == 0.0:
         return p[P_MU]
-    d = p[P_MU] + sigma * _standard(int(p[P_DIST]), _corr_next(s, iz, ihas, p[P_DA], p[P_DB], nb, bi, gens, st))
+    d = p[P_MU] + sigma * _standard(int(p[P_DIST]), _corr_next(s, iz, ihas, p[P_DA], p[P_DB], nb, bi, need, st))
     return d if d > 0.0 else 0.0
 
 
 @njit(cache=True, inline="always")
-def _lost(p, s, ub, nb, bi, gens):
+def _lost(p, s, ub, nb, bi, need):
     """The loss model's draw for the original (CorrelatedBernoulli.draw / GilbertElliott.lost / FourStateMarkov.lost)."""
     kind = int(p[P_LKIND])
     if kind == 1:
-        return _bernoulli(s, S_LZ, S_LHAS, p[P_LP], p[P_LTHR], p[P_LA], p[P_LB], ub, nb, bi, gens, _S_LOSS)
+        return _bernoulli(s, S_LZ, S_LHAS, p[P_LP], p[P_LTHR], p[P_LA], p[P_LB], ub, nb, bi, need, _S_LOSS)
     if kind == 2:
-        u = _uniform(ub, bi, gens, _S_LOSS)
+        u = _uniform(ub, bi, need, _S_LOSS)
         if s[S_BAD] != 0.0:
             if u < p[P_GR]:
                 s[S_BAD] = 0.0
@@ -242,8 +248,8 @@ def _lost(p, s, ub, nb, bi, gens):
             return False
         if q >= 1.0:
             return True
-        return _uniform(ub, bi, gens, _S_LOSS) < q
-    u = _uniform(ub, bi, gens, _S_LOSS)
+        return _uniform(ub, bi, need, _S_LOSS) < q
+    u = _uniform(ub, bi, need, _S_LOSS)
     st = int(s[S_STATE])
     if st == 1:
         st = 3 if u < p[P_P13] else (4 if u < p[P_P1314] else 1)
@@ -287,12 +293,12 @@ def _next_probability(p, s):
 
 
 @njit(cache=True, inline="always")
-def _schedule(p, s, t, d, ub, nb, bi, gens):
+def _schedule(p, s, t, d, ub, nb, bi, need):
     """Link._schedule: the arrival time (s) of a copy that survived."""
     if p[P_ROON] != 0.0:
         gap = int(p[P_GAP])
         if s[S_ROCOUNT] < gap - 1 or not _bernoulli(s, S_ROZ, S_ROHAS, p[P_ROP], p[P_ROTHR], p[P_ROA], p[P_ROB],
-                                                   ub, nb, bi, gens, _S_REORDER):
+                                                   ub, nb, bi, need, _S_REORDER):
             s[S_ROCOUNT] += 1.0
         else:
             s[S_ROCOUNT] = 0.0
@@ -326,33 +332,70 @@ def _loss_code(p, s):
     return 0
 
 
+@njit(cache=True, inline="always")
+def _send_one(p, s, ub, nb, bi, need, k, h, arr0, arr1, flags, loss_state):
+    """Link.send of one message at t = k h (s), writing index k of the outputs."""
+    inf = math.inf
+    t = k * h
+    arr0[k] = inf
+    arr1[k] = inf
+    f = 0
+    if p[P_IDEAL] != 0.0:
+        arr0[k] = t
+    elif p[P_CUT] != 0.0:
+        f = DROP_ORIG
+    else:
+        dup = p[P_DUPON] != 0.0 and _bernoulli(s, S_DUPZ, S_DUPHAS, p[P_DUPP], p[P_DUPTHR], p[P_DUPA],
+                                               p[P_DUPB], ub, nb, bi, need, _S_DUP)
+        d = _delay(p, s, S_DZ, S_DHAS, nb, bi, need, _S_DELAY)
+        if p[P_LKIND] != 0.0 and _lost(p, s, ub, nb, bi, need):
+            f |= DROP_ORIG
+        else:
+            arr0[k] = _schedule(p, s, t, d, ub, nb, bi, need)
+        if dup:
+            f |= DUP_MADE
+            d = _delay(p, s, S_CZ, S_CHAS, nb, bi, need, _S_COPY)
+            q = _next_probability(p, s)
+            if q > 0.0 and (q >= 1.0 or _uniform(ub, bi, need, _S_COPY) < q):
+                f |= DROP_DUP
+            else:
+                arr1[k] = _schedule(p, s, t, d, ub, nb, bi, need)
+    flags[k] = f
+    loss_state[k] = _loss_code(p, s)
+
+
 @njit(cache=True)
 def _send_run(p, s, ub, nb, bi, gens, k0, k1, h, arr0, arr1, flags, loss_state):
-    inf = math.inf
+    """Sends k0..k1-1. A send that runs out of random values is rolled back (state and counters), the
+    block it needs is drawn from its stream's Generator, and the send is done again: so every block
+    is drawn at the moment `BlockRandom` would draw it (after the same earlier blocks)."""
+    need = np.zeros(1, np.int64)
+    s0 = np.empty(s.shape[0])
+    used0 = np.empty((bi.shape[0], 2), np.int64)
+    block = ub.shape[1] // 2
     for k in range(k0, k1):
-        t = k * h
-        arr0[k] = inf
-        arr1[k] = inf
-        f = 0
-        if p[P_IDEAL] != 0.0:
-            arr0[k] = t
-        elif p[P_CUT] != 0.0:
-            f = DROP_ORIG
-        else:
-            dup = p[P_DUPON] != 0.0 and _bernoulli(s, S_DUPZ, S_DUPHAS, p[P_DUPP], p[P_DUPTHR], p[P_DUPA],
-                                                   p[P_DUPB], ub, nb, bi, gens, _S_DUP)
-            d = _delay(p, s, S_DZ, S_DHAS, nb, bi, gens, _S_DELAY)
-            if p[P_LKIND] != 0.0 and _lost(p, s, ub, nb, bi, gens):
-                f |= DROP_ORIG
+        while True:
+            for c in range(s.shape[0]):
+                s0[c] = s[c]
+            for st in range(bi.shape[0]):
+                used0[st, 0] = bi[st, 0]
+                used0[st, 1] = bi[st, 2]
+            need[0] = 0
+            _send_one(p, s, ub, nb, bi, need, k, h, arr0, arr1, flags, loss_state)
+            if need[0] == 0:
+                break
+            for c in range(s.shape[0]):
+                s[c] = s0[c]
+            for st in range(bi.shape[0]):
+                bi[st, 0] = used0[st, 0]
+                bi[st, 2] = used0[st, 1]
+            code = need[0] - 1
+            st = code // 2
+            if code % 2 == 0:
+                pos = bi[st, 1] % ub.shape[1]
+                ub[st, pos:pos + block] = gens[st].random(block)
+                bi[st, 1] += block
             else:
-                arr0[k] = _schedule(p, s, t, d, ub, nb, bi, gens)
-            if dup:
-                f |= DUP_MADE
-                d = _delay(p, s, S_CZ, S_CHAS, nb, bi, gens, _S_COPY)
-                q = _next_probability(p, s)
-                if q > 0.0 and (q >= 1.0 or _uniform(ub, bi, gens, _S_COPY) < q):
-                    f |= DROP_DUP
-                else:
-                    arr1[k] = _schedule(p, s, t, d, ub, nb, bi, gens)
-        flags[k] = f
-        loss_state[k] = _loss_code(p, s)
+                pos = bi[st, 3] % nb.shape[1]
+                nb[st, pos:pos + block] = gens[st].standard_normal(block)
+                bi[st, 3] += block
