@@ -151,8 +151,8 @@ class Recorder:
             self.first_wall, self.first_step = msg.wall, msg.step
         if msg.step >= self.last_step:
             self.last_wall, self.last_step = msg.wall, msg.step
-        if not 1 <= msg.vessel <= self.n:
-            return
+        if self.run is None or not 1 <= msg.vessel <= self.n:
+            return  # without the scenario the fleet's size is unknown: no scene (the states are recorded)
         k = msg.step
         rows = self._pending.get(k)
         if rows is None:

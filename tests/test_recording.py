@@ -341,3 +341,24 @@ def test_sweep_record_one_file_per_task_reports_its_row(tmp_path):
         f = recording_path(out=out, task=row["task"])
         m = metrics_of_recording(assemble(read_recording(f)))
         assert {k: m[k] for k in METRIC_KEYS} == {k: row[k] for k in METRIC_KEYS}, row["task"]
+
+
+def test_recorder_without_scenario_records_states_but_no_scene(tmp_path):
+    from fleet import keys, wire
+    from fleet.record_node import Recorder
+    from fleet.recording import RecordingError, RecordingWriter, read_recording
+    from fleet.report import assemble
+
+    f = tmp_path / "noscen.mcap"
+    w = RecordingWriter(f, n=64, run_meta={"source": "record"})
+    rec = Recorder(w, run_id="u", n=64, run=None)
+    for k in range(3):
+        for v in (1, 2):
+            st = wire.VesselState(vessel=v, step=k, t=k * 0.01, eta=(0.0,) * 6, nu=(0.0,) * 6, eta_meas=(0.0,) * 6,
+                                  nu_meas=(0.0,) * 6)
+            rec.on_message(keys.plant_state(run="u", vessel=v), wire.encode(st))
+    w.close(counts=rec.counts())
+    r = read_recording(f)
+    assert len(r.messages["/vessel/2/truth"]) == 3 and "/scene" not in r.messages and "/vessel/1/tf" not in r.messages
+    with pytest.raises(RecordingError, match="holds no scenario"):
+        assemble(r)
