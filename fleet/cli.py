@@ -37,7 +37,11 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")
     p.add_argument("--trace", default=None, metavar="FILE.npz", help="write t, eta, nu, tau at the control instants")
     p.add_argument("--netem", default=None, metavar="SPEC",
-                   help='tc-netem-like words for all links ("delay 50ms loss 10%%") or per link ("2->3: loss 100%%")')
+                   help='tc-netem-like words for all links ("delay 50ms loss 10%%") or per link ("2->3: loss 100%%"); '
+                        "replaces the scenario's [netem] table")
+    p.add_argument("--stale", default=None, choices=("hold", "predict", "drop"),
+                   help="what an agent does with a neighbour pose older than [stale] timeout (default: the "
+                        "scenario's [stale] policy; per_agent entries still apply)")
 
 
 def run_spec_from_args(args: argparse.Namespace):
@@ -45,6 +49,13 @@ def run_spec_from_args(args: argparse.Namespace):
     from fleet.scenario import configure, load_scenario
 
     sc = load_scenario(args.scenario)
+    if getattr(args, "stale", None) is not None:  # --stale overrides [stale] policy for every node alike
+        import dataclasses
+
+        import msgspec
+
+        sc = dataclasses.replace(sc, file=msgspec.structs.replace(
+            sc.file, stale=msgspec.structs.replace(sc.file.stale, policy=args.stale)))
     return configure(
         sc, controller=args.controller, case=args.case, reference=args.reference, t_end=args.t_end,
         control_hz=args.control_rate, seed=args.seed,
@@ -97,7 +108,7 @@ def cmd_sim(argv: list[str]) -> int:
         from fleet.linkbus import LinkBus
 
         links = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
-    if spec is not None or st.policy != "hold" or st.per_agent:
+    if spec is not None or st.policy != "hold" or st.per_agent:  # (st: after --stale)
         stale = stale_from_run(run)
     try:
         res = simulate(run, links=links, stale=stale)
