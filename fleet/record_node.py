@@ -224,7 +224,8 @@ def parser() -> argparse.ArgumentParser:
     from fleet.session import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="fleet record", description="Record a running fleet to an MCAP file.")
-    p.add_argument("file", metavar="FILE.mcap", help="the recording to write (replaced if it exists)")
+    p.add_argument("file", metavar="FILE.mcap", nargs="?", default=None,
+                   help="the recording to write (replaced if it exists); may be left out with --foxglove (live only)")
     p.add_argument("--run", type=run_id, default="default", help="run id: record fleet/<run>/**")
     p.add_argument("--scenario", default=None, metavar="FILE",
                    help="the fleet's scenario: kept in the file, so that fleet report can compute metrics")
@@ -256,7 +257,10 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser().parse_args(argv)
+    ap = parser()
+    args = ap.parse_args(argv)
+    if args.file is None and args.foxglove is None:
+        ap.error("give FILE.mcap, --foxglove PORT, or both")
     from fleet.nodeutil import StopFlag
     from fleet.scenario import ScenarioError, configure, parse_scenario, read_scenario_text
     from fleet.session import config_from_args, open_session
@@ -279,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
                     argv=["fleet", "record", *argv], run_id=args.run)
     n = run.n if run is not None else 64
     try:
-        writer = RecordingWriter(Path(args.file), n=n, run_meta=meta, visual_hz=args.visual_hz,
+        writer = RecordingWriter(None if args.file is None else Path(args.file), n=n, run_meta=meta, visual_hz=args.visual_hz,
                                  live_port=args.foxglove)
     except RecordingError as exc:
         print(f"fleet record: {exc}", file=sys.stderr)
@@ -329,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
 
     lost = sum(c["missing"] for c in counts["per_step"].values())
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    size = Path(args.file).stat().st_size if Path(args.file).exists() else 0
+    size = Path(args.file).stat().st_size if args.file and Path(args.file).exists() else 0
     print(f"fleet record: {args.file} written ({size} bytes, {sum(writer.counts.values())} messages); per-step "
           f"messages missing: {lost}; malformed dropped: {sum(counts['dropped'].values())}; "
           f"cpu {ru.ru_utime + ru.ru_stime:.3f} s, max rss {ru.ru_maxrss} KiB, rss at the first state "
@@ -373,3 +377,15 @@ def stop_recorder(proc, *, timeout: float = 120.0) -> int | None:
         return proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         return None
+
+
+def start_live_recorder(*, port: int, endpoint: str, run_id: str, scenario: str, node_args: list[str]):
+    """A `fleet record` node serving the fleet live to Foxglove (ws://127.0.0.1:PORT, no file), as a
+    child that dies with its parent (`fleet demo --foxglove`); stop it with :func:`stop_recorder`."""
+    import subprocess
+
+    from fleet.nodeutil import die_with_parent
+
+    argv = [sys.executable, "-m", "fleet.cli", "record", "--foxglove", str(port), "--connect", endpoint, "--run",
+            run_id, "--scenario", scenario, "--ident", "foxglove", *node_args]
+    return subprocess.Popen(argv, stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=die_with_parent())

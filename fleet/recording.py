@@ -204,10 +204,11 @@ class RecordingWriter:
     Not thread-safe: call it from one thread.
     """
 
-    def __init__(self, path: str | Path, *, n: int, run_meta: dict[str, str], visual_hz: float = VISUAL_HZ,
+    def __init__(self, path: str | Path | None, *, n: int, run_meta: dict[str, str], visual_hz: float = VISUAL_HZ,
                  chunk_bytes: int = CHUNK_BYTES, live_port: int | None = None) -> None:
         """``live_port``: also serve every channel live on the Foxglove SDK's WebSocket server at
-        ws://127.0.0.1:PORT (0: a free port, see :attr:`live_port`); None: file only."""
+        ws://127.0.0.1:PORT (0: a free port, see :attr:`live_port`); None: file only.
+        ``path`` None: no file, live only (then ``live_port`` is needed)."""
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
@@ -215,23 +216,28 @@ class RecordingWriter:
             raise ValueError(f"n: a recording needs at least one vessel, got {n}")
         if not (visual_hz > 0 and math.isfinite(visual_hz)):
             raise ValueError(f"visual_hz: must be a finite rate > 0 Hz, got {visual_hz!r}")
-        self.path = Path(path)
+        if path is None and live_port is None:
+            raise ValueError("a recording needs a file, a live port, or both")
+        self.path = None if path is None else Path(path)
         self.n = n
         self._ctx = foxglove.Context()
         opts = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=int(chunk_bytes),
                                 profile="", compression_threads=0)
-        try:
-            self._w = foxglove.open_mcap(str(self.path), allow_overwrite=True, context=self._ctx,
-                                         writer_options=opts)
-        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
-            raise RecordingError(f"{self.path}: cannot write: {exc}") from None
+        self._w = None
+        if self.path is not None:
+            try:
+                self._w = foxglove.open_mcap(str(self.path), allow_overwrite=True, context=self._ctx,
+                                             writer_options=opts)
+            except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
+                raise RecordingError(f"{self.path}: cannot write: {exc}") from None
         self._channels: dict[str, Any] = {}
         self._logs: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self._visual_dt = 1.0 / visual_hz
         self._next_visual = 0.0
         self._closed = False
-        self._w.write_metadata("fleet.run", {"format": FORMAT, **run_meta})
+        if self._w is not None:
+            self._w.write_metadata("fleet.run", {"format": FORMAT, **run_meta})
         self._server = None
         self.live_port: int | None = None
         if live_port is not None:
@@ -239,7 +245,8 @@ class RecordingWriter:
                 self._server = foxglove.start_server(name="fleet", host="127.0.0.1", port=int(live_port),
                                                      context=self._ctx)
             except Exception as exc:  # noqa: BLE001 - the SDK's own error types
-                self._w.close()
+                if self._w is not None:
+                    self._w.close()
                 raise RecordingError(f"foxglove server on 127.0.0.1:{live_port}: {exc}") from None
             self.live_port = int(self._server.port)
 
@@ -348,23 +355,27 @@ class RecordingWriter:
 
     # ---- end
     def metadata(self, name: str, values: dict[str, str]) -> None:
-        self._w.write_metadata(name, values)
+        if self._w is not None:
+            self._w.write_metadata(name, values)
 
     def flush(self) -> None:
         """Close the current chunk and write it out (what a SIGKILL after this cannot lose)."""
-        self._w.flush()
+        if self._w is not None:
+            self._w.flush()
 
     def close(self, *, result: dict | None = None, counts: dict | None = None) -> None:
         """Write the result and the counts as metadata and finalise the file (idempotent)."""
         if self._closed:
             return
         self._closed = True
-        if result is not None:
-            self._w.write_metadata("fleet.result", {"json": json.dumps(result)})
-        self._w.write_metadata("fleet.counts", {"json": json.dumps({"written": self.counts, **(counts or {})})})
+        if self._w is not None:
+            if result is not None:
+                self._w.write_metadata("fleet.result", {"json": json.dumps(result)})
+            self._w.write_metadata("fleet.counts", {"json": json.dumps({"written": self.counts, **(counts or {})})})
         for ch in self._channels.values():
             ch.close()
-        self._w.close()
+        if self._w is not None:
+            self._w.close()
         if self._server is not None:
             self._server.stop()
 

@@ -362,3 +362,8 @@ def test_recorder_without_scenario_records_states_but_no_scene(tmp_path):
     assert len(r.messages["/vessel/2/truth"]) == 3 and "/scene" not in r.messages and "/vessel/1/tf" not in r.messages
     with pytest.raises(RecordingError, match="holds no scenario"):
         assemble(r)
+
+
+def test_record_needs_a_file_or_a_live_port():
+    r = _fleet("record", "--run", "x")
+    assert r.returncode == 2 and "give FILE.mcap, --foxglove PORT, or both" in r.stderr and "Traceback" not in r.stderr

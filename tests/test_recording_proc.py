@@ -116,21 +116,49 @@ def test_recorder_sigkill_sigterm_fleet_unaffected(tmp_path):
     assert part["sim_s"] == pytest.approx(min(len(rec0.messages[f"/vessel/{i}/truth"]) for i in range(1, 5)) / 100)
 
 
-def test_demo_record_is_finalised_when_the_demo_stops(tmp_path):
-    """fleet demo --record (realtime fleet + viewer): SIGTERM to the demo finalises the recording."""
+def test_demo_record_and_foxglove(tmp_path):
+    """fleet demo --record FILE --foxglove PORT (realtime fleet + viewer): the Foxglove SDK's WebSocket
+    server on 127.0.0.1 only advertises the fleet's channels and streams its frames; SIGTERM to the
+    demo stops everything and finalises the recording."""
+    import psutil
     from helpers_proc import ProcGroup, free_port
+    from websockets.sync.client import connect
 
-    f = tmp_path / "demo.mcap"
+    port = free_port()
     group = ProcGroup()
+    log = tmp_path / "demo.log"
     try:
-        demo = group.start(FLEET + ["demo", "--port", str(free_port()), "--record", str(f)], log=tmp_path / "demo.log")
-        wait_until(lambda: group.track() or _steps(f) >= 100 or demo.poll() is not None, timeout=run_deadline(10.0),
-                   interval=0.2, what="the demo's recording")
-        assert demo.poll() is None, (tmp_path / "demo.log").read_text()[-3000:]
+        f = tmp_path / "demo.mcap"
+        demo = group.start(FLEET + ["demo", "--port", str(free_port()), "--foxglove", str(port), "--record", str(f)],
+                           log=log)
+
+        def listening():
+            group.track()
+            if demo.poll() is not None:
+                raise AssertionError(log.read_text()[-3000:])
+            return [c.laddr for c in psutil.net_connections(kind="tcp")
+                    if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+
+        addrs = wait_until(listening, timeout=run_deadline(5.0), interval=0.2, what="the Foxglove server")
+        assert all(a.ip == "127.0.0.1" for a in addrs), addrs
+        topics: dict[int, str] = {}
+        got_binary = False
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=30) as ws:
+            deadline = time.monotonic() + run_deadline(5.0)
+            while not ({"/vessel/1/tf", "/scene"} <= set(topics.values())) and time.monotonic() < deadline:
+                m = json.loads(ws.recv(timeout=60))
+                if m.get("op") == "advertise":
+                    topics.update({c["id"]: c["topic"] for c in m["channels"]})
+            tf = next(i for i, t in topics.items() if t == "/vessel/1/tf")
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": tf}]}))
+            while not got_binary and time.monotonic() < deadline:
+                got_binary = isinstance(ws.recv(timeout=60), bytes)
+        assert got_binary, "no frame transform streamed"
         demo.send_signal(signal.SIGTERM)
-        assert demo.wait(timeout=START_S) == 0, (tmp_path / "demo.log").read_text()[-3000:]
+        assert demo.wait(timeout=START_S) == 0, log.read_text()[-3000:]
+        wait_until(lambda: not group.leftovers(), timeout=30, what="the demo's children to exit")
     finally:
         group.cleanup()
     rec = read_recording(f)
-    assert rec.complete and len(rec.messages["/vessel/1/truth"]) >= 100
+    assert rec.complete and len(rec.messages["/vessel/1/truth"]) >= 1
     assert json.loads(rec.run["options"])["mode"] == "realtime"

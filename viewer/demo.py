@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--router-port", type=port_value, default=None, help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record the fleet to an MCAP file (fleet run --record: finalised when the demo stops)")
+    p.add_argument("--foxglove", type=port_value, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="also serve the fleet live to Foxglove at ws://127.0.0.1:PORT (default 8765; a fleet record "
+                        "node with the Foxglove SDK's WebSocket server, loopback only)")
     p.add_argument("--ready-timeout", type=positive_seconds, default=READY_TIMEOUT_S, help="seconds to wait for the fleet")
     return p
 
@@ -164,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"fleet demo: starting the fleet ({Path(args.scenario).name}, {args.controller}, "
           f"reference {args.reference}) on router {endpoint} ...", flush=True)
     child = FleetChild(fleet_argv)
+    live = None
     rc = 0
     try:
         try:
@@ -175,6 +179,14 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             return 0
         print(f"fleet demo: {ready}", flush=True)
+        if args.foxglove is not None:
+            from fleet.record_node import start_live_recorder
+
+            live = start_live_recorder(port=args.foxglove, endpoint=endpoint, run_id=rid, scenario=str(args.scenario),
+                                       node_args=["--controller", args.controller, "--case", args.case,
+                                                  "--reference", args.reference, "--time-mode", args.mode]
+                                       + ([] if args.control_rate is None else ["--control-rate", str(args.control_rate)]))
+            print(f"fleet demo: live in Foxglove at ws://127.0.0.1:{args.foxglove}", flush=True)
         config = make_config(mode="client", connect=[endpoint])
         config.insert_json5("downsampling", json.dumps(ingress_downsampling(rid)))
 
@@ -201,6 +213,12 @@ def main(argv: list[str] | None = None) -> int:
             server.stop()  # (run_viewer stops it too; a second stop is harmless)
         except Exception:  # noqa: BLE001
             pass
+        if live is not None:
+            from fleet.record_node import stop_recorder
+
+            if stop_recorder(live, timeout=10.0) is None:
+                live.kill()
+                live.wait()
         code = child.stop()
         print(f"fleet demo: stopped (fleet exit code {code})", file=sys.stderr, flush=True)
     return rc
