@@ -52,7 +52,9 @@ _SQRT1_2 = math.sqrt(0.5)
 # parameter vector P (float64)
 (P_IDEAL, P_CUT, P_MU, P_SIGMA, P_DIST, P_DA, P_DB, P_LKIND, P_LP, P_LTHR, P_LA, P_LB, P_GP, P_GR, P_GLB, P_GLG,
  P_P13, P_P1314, P_P23, P_P31, P_P3132, P_DUPON, P_DUPP, P_DUPTHR, P_DUPA, P_DUPB, P_ROON, P_ROP, P_ROTHR, P_ROA,
- P_ROB, P_GAP, P_RATEON, P_RATE, P_OVH, P_CELL, P_CELLOVH, P_FIFO, P_SIZE) = range(39)
+ P_ROB, P_GAP, P_RATEON, P_RATE, P_OVH, P_CELL, P_CELLOVH, P_FIFO, P_SIZE, P_USE0) = range(40)
+# P_USE0 + 2 stream + kind (0 uniform, 1 normal): 1.0 if the spec may draw that kind from that stream
+# (a superset; a send draws at most 2 values of a kind from one stream: see `_send_run`)
 # state vector S (float64)
 (S_TAIL, S_DZ, S_DHAS, S_CZ, S_CHAS, S_LZ, S_LHAS, S_BAD, S_STATE, S_DUPZ, S_DUPHAS, S_ROZ, S_ROHAS,
  S_ROCOUNT) = range(14)
@@ -93,7 +95,7 @@ class LinkKernel:
         self.ub = np.zeros((len(_STREAMS), 2 * BLOCK))
         self.nb = np.zeros((len(_STREAMS), 2 * BLOCK))
         self.cnt = np.zeros((len(_STREAMS), 4), dtype=np.int64)
-        self.p = np.zeros(39)
+        self.p = np.zeros(40 + 2 * len(_STREAMS))
         self.s = np.zeros(14)
         self.s[S_TAIL] = -math.inf
         self.s[S_STATE] = 1.0
@@ -145,6 +147,18 @@ class LinkKernel:
         p[P_OVH], p[P_CELL], p[P_CELLOVH] = spec.packet_overhead, spec.cell_size, spec.cell_overhead
         p[P_FIFO] = float(spec.fifo)
         p[P_SIZE] = self.size_bytes
+        live = not spec.is_ideal and not spec.cut
+        dup = spec.duplicate_prob > 0.0
+        uses = {  # (stream, kind): may draw; correlated Bernoulli draws normals, else uniforms
+            (_S_DELAY, 1): spec.jitter_s > 0.0,
+            (_S_LOSS, 0): kind != _LOSS_NONE, (_S_LOSS, 1): kind == _LOSS_RANDOM,
+            (_S_DUP, 0): dup, (_S_DUP, 1): dup,
+            (_S_REORDER, 0): spec.reorder_prob > 0.0, (_S_REORDER, 1): spec.reorder_prob > 0.0,
+            (_S_COPY, 0): dup and kind != _LOSS_NONE, (_S_COPY, 1): dup and spec.jitter_s > 0.0,
+        }
+        for st in range(len(_STREAMS)):
+            for kd in (0, 1):
+                p[P_USE0 + 2 * st + kd] = float(live and uses.get((st, kd), False))
 
     def run(self, *, k0: int, k1: int, h: float, arr0: np.ndarray, arr1: np.ndarray, flags: np.ndarray,
             loss_state: np.ndarray) -> None:
@@ -373,7 +387,24 @@ def _send_run(p, s, ub, nb, bi, gens, k0, k1, h, arr0, arr1, flags, loss_state):
     s0 = np.empty(s.shape[0])
     used0 = np.empty((bi.shape[0], 2), np.int64)
     block = ub.shape[1] // 2
-    for k in range(k0, k1):
+    k = k0
+    while k < k1:
+        # sends that surely find their values (at most 2 of a kind per stream per send): no saving
+        sure = k1 - k
+        for st in range(bi.shape[0]):
+            for kd in range(2):
+                if p[P_USE0 + 2 * st + kd] != 0.0:
+                    left = (bi[st, 2 * kd + 1] - bi[st, 2 * kd]) // 2
+                    if left < sure:
+                        sure = left
+        if sure > 0:
+            need[0] = 0
+            for kk in range(k, k + sure):
+                _send_one(p, s, ub, nb, bi, need, kk, h, arr0, arr1, flags, loss_state)
+            if need[0] != 0:
+                raise AssertionError("netem.kernel: a stream drew values its spec does not use")
+            k += sure
+            continue
         while True:
             for c in range(s.shape[0]):
                 s0[c] = s[c]
@@ -383,6 +414,7 @@ def _send_run(p, s, ub, nb, bi, gens, k0, k1, h, arr0, arr1, flags, loss_state):
             need[0] = 0
             _send_one(p, s, ub, nb, bi, need, k, h, arr0, arr1, flags, loss_state)
             if need[0] == 0:
+                k += 1
                 break
             for c in range(s.shape[0]):
                 s[c] = s0[c]
