@@ -107,6 +107,18 @@ def test_kernel_equals_link_through_live_changes(seed):
     _compare(link, *_kernel_copies(LinkKernel(specs[0][1], seed=s), steps, specs[1:]), steps)
 
 
+@pytest.mark.parametrize("text", ["delay 10ms 5ms duplicate 90% loss 30%", "delay 10ms 5ms duplicate 90% 20% loss 30% 40% reorder 50% 10%"])
+def test_kernel_equals_link_across_block_refills(text):
+    """Many sends: every stream refills its blocks several times, the copy stream drawing both
+    uniforms and normals (the order of its refills is part of the stream)."""
+    spec = parse_link_spec(text)
+    steps = 6000
+    s = link_seed(run_seed=5, src=2, dst=4)
+    link = Link(spec, seed=s)
+    _python(link, k0=0, k1=steps)
+    _compare(link, *_kernel_copies(LinkKernel(spec, seed=s), steps), steps)
+
+
 def test_kernel_rejects_acoustic():
     with pytest.raises(ValueError, match="acoustic"):
         LinkKernel(parse_link_spec("acoustic"), seed=1)
