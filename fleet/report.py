@@ -224,6 +224,9 @@ def main_report(argv: list[str] | None = None) -> int:
     except RecordingError as exc:
         print(f"fleet report: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:
+        print(f"fleet report: {args.out}: cannot write: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     info = r.pop("recording")
     print(f"{info['file']}: {info['steps']} steps, {'complete' if info['complete'] else 'PARTIAL'}; "
           f"rms |e| {r['rms_consensus_error']}; written to {args.out}", file=sys.stderr if args.json else sys.stdout)
@@ -243,6 +246,9 @@ def main_export(argv: list[str] | None = None) -> int:
         w = export_csv(args.file, out=args.csv, partial=args.partial)
     except RecordingError as exc:
         print(f"fleet export: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"fleet export: {args.csv}: cannot write: {exc.strerror or exc}", file=sys.stderr)
         return 1
     print(f"{args.file}: {len(w)} tables, {sum(w.values())} rows written to {args.csv}")
     return 0

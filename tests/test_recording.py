@@ -367,3 +367,11 @@ def test_recorder_without_scenario_records_states_but_no_scene(tmp_path):
 def test_record_needs_a_file_or_a_live_port():
     r = _fleet("record", "--run", "x")
     assert r.returncode == 2 and "give FILE.mcap, --foxglove PORT, or both" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_unwritable_outputs_are_one_line_errors(sim_recording, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    _one_line_error(_fleet("report", str(sim_recording[0]), "--out", str(blocker / "sub")), "cannot write")
+    _one_line_error(_fleet("export", str(sim_recording[0]), "--csv", str(blocker / "sub")), "cannot write")
+    _one_line_error(_fleet("sim", *SIM_ARGS, "--record", str(blocker / "sub" / "x.mcap")), "cannot write")
