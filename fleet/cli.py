@@ -77,6 +77,27 @@ def netem_from_args(run, text: str | None):
     return spec
 
 
+def engine_links(run, spec):
+    """The engine's link model for a run (`fleet sim` and the in-process sweep alike): None (ideal
+    links), a `LinkBus` of ``spec``, or, when the scenario has link entries in ``[[faults]]``, a
+    `ScheduledLinks` around one (an ideal bus when there is no spec) applying them at their times."""
+    from fleet.scenario import link_schedule
+
+    schedule = link_schedule(run.scenario)
+    if spec is None and not schedule:
+        return None
+    from fleet.linkbus import LinkBus
+    from netem.spec import parse_netem_spec
+
+    bus = LinkBus(spec=spec if spec is not None else parse_netem_spec(""), n=run.n,
+                  adjacency=run.scenario.adjacency, seed=run.seed)
+    if not schedule:
+        return bus
+    from fleet.sweep import ScheduledLinks
+
+    return ScheduledLinks(bus, schedule)
+
+
 def stale_from_run(run):
     from agents.neighbours import StalePolicy
 
@@ -101,14 +122,13 @@ def cmd_sim(argv: list[str]) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"fleet sim: {exc}", file=sys.stderr)
         return 2
-    links = None
     stale = None
     st = run.scenario.file.stale
-    if spec is not None:
-        from fleet.linkbus import LinkBus
-
-        links = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
-    if spec is not None or st.policy != "hold" or st.per_agent:  # (st: after --stale)
+    links = engine_links(run, spec)
+    if any(ft.node for ft in run.scenario.file.faults):
+        print("fleet sim: the scenario's node faults ([[faults]] node = ...) are applied by fleet run only",
+              file=sys.stderr)
+    if links is not None or st.policy != "hold" or st.per_agent:  # (st: after --stale)
         stale = stale_from_run(run)
     try:
         res = simulate(run, links=links, stale=stale)

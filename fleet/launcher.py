@@ -85,17 +85,38 @@ class Restarts:
             print(f"fleet run: {c.name} exited with code {c.proc.returncode}; restart {k + 1}/{self.limit} "
                   f"in {RESTART_BACKOFF_S * 2 ** k:.1f} s", file=sys.stderr, flush=True)
 
+    def force(self, name: str, *, now: float) -> None:
+        """Restart ``name`` once it has exited (a scheduled ``restart`` fault), whatever the policy."""
+        self.due[name] = now + RESTART_BACKOFF_S
+
     def run_due(self, children: list[Child], *, now: float) -> None:
         for name, at in list(self.due.items()):
             if now < at:
                 continue
-            del self.due[name]
             j = next(j for j, c in enumerate(children) if c.name == name)
             old = children[j]
+            if old.proc.poll() is None:  # (a forced restart: still exiting)
+                continue
+            del self.due[name]
             old.log.close()
             children[j] = Child(name, old.argv, old.logdir, append=True)
             self.count[name] = self.count.get(name, 0) + 1
             self.log.append({"node": name, "exit_code": old.proc.returncode, "restarted_wall_s": now})
+
+
+def _apply_node_fault(ft, children: list[Child], restarts: Restarts, *, t_sim: float, now: float) -> dict:
+    """Do one scheduled node fault ([[faults]] node/action) to the launcher's child of that name."""
+    c = next((c for c in children if c.name == ft.node), None)
+    done = {"at": ft.at, "node": ft.node, "action": ft.action, "applied_t": round(t_sim, 6)}
+    if c is None or c.proc.poll() is not None:
+        done["skipped"] = "not running"
+        return done
+    sig = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT, "restart": signal.SIGKILL}[ft.action]
+    c.proc.send_signal(sig)
+    if ft.action == "restart":
+        restarts.force(c.name, now=now)
+    print(f"fleet run: fault at t={ft.at:g} s: {ft.action} {ft.node}", file=sys.stderr, flush=True)
+    return done
 
 
 def _stop_all(children: list[Child]) -> None:
@@ -213,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         run = run_spec_from_args(args)
+        for k, ft in enumerate(run.scenario.file.faults):
+            if ft.action in ("cont", "restart") and args.mode != "realtime":
+                raise ValueError(f"{args.scenario}: faults[{k}].action: {ft.action} needs --mode realtime "
+                                 f"(a lockstep rejoin at an announced step is not built yet)")
         from fleet.cli import netem_from_args
 
         netem_from_args(run, args.netem)
@@ -291,6 +316,10 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         mon_endpoint = endpoint
     children: list[Child] = []
     restarts = Restarts(policy=args.restart, limit=args.max_restarts)
+    from fleet.scenario import node_faults
+
+    faults_due = node_faults(run.scenario)
+    faults_done: list[dict] = []
     stop = StopFlag()  # SIGTERM/SIGINT; safe against repeated signals
     mon = None
     registry = None
@@ -354,6 +383,9 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                       f"{sorted(need - mon.live.snapshot())}", file=sys.stderr)
                 return 1
             mon.poll()
+            while ready and faults_due and mon.last_clock is not None and faults_due[0].at <= mon.last_clock.t + 1e-9:
+                faults_done.append(_apply_node_fault(faults_due.pop(0), children, restarts, t_sim=mon.last_clock.t,
+                                                     now=time.monotonic()))
             if tty and time.monotonic() - last > 0.25:
                 last = time.monotonic()
                 sys.stderr.write("\r" + _status(mon, t_start).ljust(100))
@@ -390,6 +422,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                       file=sys.stderr)
         if result.exists():
             report = _report(run, result, mon, children, args.mode)
+            report["faults"] = faults_done
             report["restarts"] = [{**r, "restarted_wall_s": round(r["restarted_wall_s"] - t_start, 3)}
                                   for r in restarts.log]
             if args.trace:

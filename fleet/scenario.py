@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import stat
 import tomllib
 from dataclasses import dataclass, replace
@@ -225,6 +226,26 @@ class NetemTable(_S, kw_only=True):
     links: dict[str, str] = msgspec.field(default_factory=dict)
 
 
+FAULT_ACTIONS = ("kill", "stop", "cont", "restart")
+
+
+class Fault(_S, kw_only=True):
+    """One entry of the fault schedule ``[[faults]]``: at ``at`` simulated seconds, either a link
+    change (``link`` = "i->j", "i<->j" or "all"; ``netem`` = the words of `fleet netem set`, e.g.
+    "cut", "clear", "loss 30%") or a node action (``node`` = "agent<i>"; ``action`` = kill | stop |
+    cont | restart; `fleet run` only)."""
+
+    at: float
+    link: str = ""
+    netem: str = ""
+    node: str = ""
+    action: str = ""
+
+    def update_text(self) -> str:
+        """A link fault as a live update ("2->3: cut", "*: clear") for `LinkBus.apply_update`."""
+        return f"{'*' if self.link in ('all', '*') else self.link}: {self.netem}"
+
+
 class ScenarioFile(_S, kw_only=True):
     name: str
     description: str = ""
@@ -242,6 +263,7 @@ class ScenarioFile(_S, kw_only=True):
     cases: dict[str, CaseTable] = msgspec.field(default_factory=dict)
     stale: StaleTable = msgspec.field(default_factory=StaleTable)
     netem: NetemTable = msgspec.field(default_factory=NetemTable)
+    faults: list[Fault] = msgspec.field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -475,7 +497,45 @@ def parse_scenario(text: str, *, source: str = "<scenario>") -> Scenario:
         _check_slots(sc)
     if f.netem.default or f.netem.links:
         _check_netem(sc)
+    _check_faults(sc)
     return sc
+
+
+def _check_faults(sc: Scenario) -> None:
+    """Each [[faults]] entry: a finite time within the run's reach, exactly one of link/node, a
+    link spec that parses (the bad word named) and names vessels of this fleet, a known action."""
+    src, n = sc.source, sc.n
+    for k, ft in enumerate(sc.file.faults):
+        where = f"faults[{k}]"
+        if not (math.isfinite(ft.at) and ft.at >= 0):
+            raise _err(src, f"{where}.at", f"must be a finite time >= 0 s, not {ft.at}")
+        if bool(ft.link) == bool(ft.node):
+            raise _err(src, where, "give either link (with netem) or node (with action)")
+        if ft.link:
+            if not ft.netem.strip():
+                raise _err(src, f"{where}.netem", 'the link change, e.g. "cut", "clear" or "loss 30%"')
+            try:
+                from netem.spec import parse_netem_spec
+
+                parse_netem_spec(ft.update_text()).check_vessels(n_vessels=n)
+            except ValueError as exc:
+                raise _err(src, f"{where}", str(exc)) from None
+        else:
+            m = re.fullmatch(r"agent([0-9]+)", ft.node)
+            if m is None or not 1 <= int(m.group(1)) <= n:
+                raise _err(src, f"{where}.node", f'"agent<i>" with i in 1..{n}, not {ft.node!r}')
+            if ft.action not in FAULT_ACTIONS:
+                raise _err(src, f"{where}.action", f"one of {', '.join(FAULT_ACTIONS)}, not {ft.action!r}")
+
+
+def link_schedule(sc: Scenario) -> list[tuple[float, str]]:
+    """The scenario's link faults as [(t s, live update text)], in time order (stable)."""
+    return sorted(((ft.at, ft.update_text()) for ft in sc.file.faults if ft.link), key=lambda p: p[0])
+
+
+def node_faults(sc: Scenario) -> list[Fault]:
+    """The scenario's node faults, in time order (stable)."""
+    return sorted((ft for ft in sc.file.faults if ft.node), key=lambda ft: ft.at)
 
 
 def _components(adj: np.ndarray) -> list[list[int]]:

@@ -292,18 +292,18 @@ def run_inprocess(task: dict) -> dict:
     row = _base_row(task)
     try:
         from agents.neighbours import StalePolicy
+        from fleet.cli import engine_links
         from fleet.engine import simulate
-        from fleet.linkbus import LinkBus
         from fleet.metrics import metrics_of
 
         run = _load_run(task)
         spec = fleet_spec(run, task["netem"])
         st = run.scenario.file.stale
-        links = None if spec is None else LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
+        links = engine_links(run, spec)  # with the scenario's link faults, as `fleet sim`
         stale = None
         if task.get("stale"):
             stale = StalePolicy.from_table(policy=task["stale"], timeout=st.timeout)
-        elif spec is not None or st.policy != "hold" or st.per_agent:
+        elif links is not None or st.policy != "hold" or st.per_agent:
             stale = StalePolicy.from_table(policy=st.policy, timeout=st.timeout, per_agent=dict(st.per_agent))
         res = simulate(run, links=links, stale=stale, record_theta=False)
         m = metrics_of(res, run)

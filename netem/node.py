@@ -26,7 +26,7 @@ from fleet import keys, wire
 from fleet.cli import netem_from_args, run_spec_from_args
 from fleet.linkbus import LinkBus, merge_update
 from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
-from fleet.scenario import ScenarioError
+from fleet.scenario import ScenarioError, link_schedule
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 from netem.spec import SpecError, format_link_spec
 
@@ -70,8 +70,18 @@ class NetemNode:
         self.last_stats = 0.0
         self.k = 0
         self.t = 0.0
-        if self.bus.acoustic:
+        # the scenario's [[faults]] link entries, applied as the engine's ScheduledLinks does: before
+        # the first pose published at a sample time >= t (lockstep: exactly; realtime: the newest step)
+        self.faults = link_schedule(run.scenario)
+        if self.bus.acoustic or any(self._makes_acoustic(text) for _, text in self.faults):
             self._subscribe_states()
+
+    def _faults_due(self, *, sim_t: float, bus_t: float) -> None:
+        """Apply the scheduled link faults due at simulated time ``sim_t`` (s), at bus time ``bus_t`` (s)."""
+        while self.faults and self.faults[0][0] <= sim_t + 1e-9:
+            at, text = self.faults.pop(0)
+            self.bus.apply_update(text, t=bus_t)
+            print(f"fleet netem: fault at t={at:g} s: {text}", file=sys.stderr, flush=True)
 
     def _subscribe_states(self) -> None:
         if self.state_sub is None:
@@ -189,6 +199,7 @@ class NetemNode:
                 if self.state_sub is not None:
                     self._positions_of_step(self.k)
                 self._configs(step=self.k, t=t, positions_ok=have)
+                self._faults_due(sim_t=t, bus_t=t)
                 for src in sorted(got):
                     p = got[src]
                     self.bus.publish(src=src, t=p.t, payload=(np.asarray(p.eta), np.asarray(p.nu), p))
@@ -232,6 +243,7 @@ class NetemNode:
                 p = self.tx_dec.decode(payload)
                 if p is not None and 1 <= p.src <= self.n:
                     self.k = max(self.k, p.step)
+                    self._faults_due(sim_t=self.k * self.run.h, bus_t=now)
                     self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
             live = {a - 1 for a in self.live.agents()}
             self._configs(step=None, t=now, positions_ok=self.state_sub is not None and live <= self.fresh)
