@@ -70,8 +70,8 @@ def run_of(rec: Recording) -> Any:
 
 
 def assemble(rec: Recording) -> RecordedRun:
-    """Every control step of the recording, in step order: the steps 0..K-1 for which every vessel's
-    true state is recorded (RecordingError if step 0 is missing)."""
+    """Every control step of the recording, in step order: from the first step with every vessel's
+    true state (0, unless the recorder joined a running fleet) while every vessel's state is there."""
     from fleet.engine import DIVERGENCE_LIMIT, check_divergence, reference_all
     from fleet.reference import pack
 
@@ -79,18 +79,21 @@ def assemble(rec: Recording) -> RecordedRun:
     n, h = run.n, run.h
     truth = [{r["step"]: r for r in rec.json(topic_truth(i + 1))} for i in range(n)]
     ctrl = [{r["step"]: r for r in rec.json(topic_control(i + 1))} for i in range(n)]
+    if not all(truth):
+        raise RecordingError(f"{rec.path}: no control step with every vessel's state")
+    s0 = max(min(tr) for tr in truth)  # a recorder that joined a running fleet starts after step 0
     k = 0
-    while all(k in tr for tr in truth):
+    while all(s0 + k in tr for tr in truth):
         k += 1
     if k == 0:
-        raise RecordingError(f"{rec.path}: no control step with every vessel's state (step 0 missing)")
+        raise RecordingError(f"{rec.path}: no control step with every vessel's state")
     eta, nu = np.empty((k, n, 6)), np.empty((k, n, 6))
     tau, vh, z = np.zeros((k, n, 6)), np.full((k, n, 6), np.nan), np.full((k, n, 6), np.nan)
     for i in range(n):
         for s in range(k):
-            r = truth[i][s]
+            r = truth[i][s0 + s]
             eta[s, i], nu[s, i] = r["eta"], r["nu"]
-            c = ctrl[i].get(s)
+            c = ctrl[i].get(s0 + s)
             if c is not None:
                 tau[s, i] = c["tau"]
                 if c.get("v_hat") is not None:
@@ -98,18 +101,18 @@ def assemble(rec: Recording) -> RecordedRun:
                 if c.get("z") is not None:
                     z[s, i] = c["z"]
     vh = np.where(np.isfinite(vh), vh, nu)  # a dead agent reports no v_hat (as fleet run's report)
-    t = np.arange(k) * h
+    t = np.arange(s0, s0 + k) * h
     traj = pack(run.scenario.trajectory)
     eta_d = np.empty((k, n, 6))
     result = rec.meta_json("fleet.result")
     diverged_at = None
-    for s in range(k):
+    for s in range(k):  # s: index into the arrays (step s0 + s)
         ref = reference_all(traj, run.offsets, float(t[s]))
         eta_d[s] = ref[:, 0]
         if diverged_at is None and check_divergence(np.hstack([eta[s], nu[s]]), tau[s], ref, DIVERGENCE_LIMIT):
             diverged_at = s
     diverged = bool(result["diverged"]) if "diverged" in result else diverged_at is not None
-    reason = result.get("reason") or ("" if diverged_at is None else f"diverged at t = {diverged_at * h:.3f} s")
+    reason = result.get("reason") or ("" if diverged_at is None else f"diverged at t = {t[diverged_at]:.3f} s")
     wall = float(result.get("wall_s", 0.0))
     return RecordedRun(run=run, t=t, eta=eta, nu=nu, tau=tau, v_hat=vh, z=z, eta_d=eta_d, diverged=diverged,
                        wall_s=wall, reason=reason)
@@ -143,6 +146,7 @@ def report(path: str | Path, *, out: str | Path, partial: bool = False, figures:
     o.mkdir(parents=True, exist_ok=True)
     (o / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
     info = {"file": str(rec.path), "complete": rec.complete, "chunks": rec.chunks, "steps": int(rr.t.shape[0]),
+            "first_step": int(round(rr.t[0] / rr.run.h)),
             "counts": rec.meta_json("fleet.counts"), "source": rec.run.get("source", "")}
     (o / "recording.json").write_text(json.dumps(info, indent=2) + "\n")
     if figures:

@@ -98,6 +98,10 @@ def test_recorder_sigkill_sigterm_fleet_unaffected(tmp_path):
     for key, c in rec1.meta_json("fleet.counts")["per_step"].items():
         assert c["gaps"] == 0 and c["received"] >= 150, (key, c)
     assert _validate_all(rec1) == sum(len(m) for m in rec1.messages.values())
+    late = _report(f1, tmp_path / "r1")  # it joined the running fleet: reported from its first step
+    st = rec1.meta_json("fleet.counts")["per_step"]["vessel/1/state"]
+    assert late["sim_s"] == pytest.approx((st["last_step"] + 1) / 100)
+    assert json.loads((tmp_path / "r1" / "recording.json").read_text())["first_step"] >= st["first_step"] > 0
     # SIGKILL: refused as truncated without --partial; with it, every step up to close to the kill
     r = subprocess.run(FLEET + ["report", str(f0), "--out", str(tmp_path / "r0")], capture_output=True, text=True,
                        cwd=REPO, timeout=300)

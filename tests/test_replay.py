@@ -92,3 +92,31 @@ def test_replay_of_a_bad_file_is_one_line(tmp_path):
                        cwd=REPO, timeout=120)
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines() == [f"fleet replay: {f}: not an MCAP file (bad magic; 4 bytes)"]
+
+
+def test_late_start_recording_replays_from_its_first_step(tmp_path):
+    """A recorder that joined a running fleet: the replay (and report) starts at its first step."""
+    from fleet import keys, wire
+    from fleet.cli import run_spec_from_args
+    from fleet.record_node import Recorder
+    from fleet.recording import RecordingWriter, options_of, read_recording, run_meta
+    from viewer.replay import ReplayApp
+
+    ns = argparse.Namespace(scenario=str(PAPER), controller="blc", case="nominal", reference=None, t_end=1.0,
+                            control_rate=100.0, seed=None)
+    run = run_spec_from_args(ns)
+    meta = run_meta(source="record", scenario_path=str(PAPER), scenario_text=PAPER.read_text(),
+                    options=options_of(run, netem=None, mode="lockstep"), argv=["test"])
+    f = tmp_path / "late.mcap"
+    w = RecordingWriter(f, n=run.n, run_meta=meta)
+    rec = Recorder(w, run_id="u", n=run.n, run=run)
+    for k in range(40, 60):
+        for v in range(1, run.n + 1):
+            st = wire.VesselState(vessel=v, step=k, t=k * 0.01, eta=(float(k), float(v), 0.0, 0.0, 0.0, 0.0),
+                                  nu=(0.0,) * 6, eta_meas=(0.0,) * 6, nu_meas=(0.0,) * 6)
+            rec.on_message(keys.plant_state(run="u", vessel=v), wire.encode(st))
+    w.close(counts=rec.counts())
+    app = ReplayApp(read_recording(f))
+    assert app.playback.t == pytest.approx(0.4) and app.playback.t_end == pytest.approx(0.59)
+    assert app.playback.seek(0.0) == pytest.approx(0.4)
+    assert app.frame_at(0.455).eta[1, :2].tolist() == [45.0, 2.0]

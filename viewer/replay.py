@@ -34,12 +34,14 @@ class Playback:
     t: float = 0.0
     playing: bool = False
     speed: float = 1.0
+    t_start: float = 0.0
+    """the first recorded time (> 0 for a recorder that joined a running fleet)"""
 
     def seek(self, t: float) -> float:
-        """Jump to sim time t (clamped to [0, t_end]); returns the new position."""
+        """Jump to sim time t (clamped to [t_start, t_end]); returns the new position."""
         if not math.isfinite(t):
             raise ValueError(f"seek: time must be finite, got {t!r}")
-        self.t = min(max(0.0, float(t)), self.t_end)
+        self.t = min(max(self.t_start, float(t)), self.t_end)
         return self.t
 
     def advance(self, dt_wall: float) -> float:
@@ -106,8 +108,8 @@ class ReplayApp:
         self.n = self.run.n
         self.h = self.run.h
         self.window_s = float(window_s)
-        t_end = float(self.rr.t[-1]) if self.rr.t.size else 0.0
-        self.playback = Playback(t_end=t_end)
+        self.t0 = float(self.rr.t[0])
+        self.playback = Playback(t_end=float(self.rr.t[-1]), t=self.t0, t_start=self.t0)
         self.e_series, self.tau_series = _signals(rec, self.n)
         self.link_series, self._link_recs = _links(rec)
         self._link_t = [r["t"] for r in self._link_recs]
@@ -121,10 +123,10 @@ class ReplayApp:
     # ---- pure
     def index_at(self, t: float) -> int:
         """The control step shown at sim time t: the newest at or before t."""
-        return int(min(self.rr.t.size - 1, max(0, math.floor(t / self.h + 1e-9))))
+        return int(min(self.rr.t.size - 1, max(0, math.floor((t - self.t0) / self.h + 1e-9))))
 
     def frame_at(self, t: float):
-        """The scene frame at sim time t (s): the recorded poses of step floor(t / h)."""
+        """The scene frame at sim time t (s): the recorded poses of the step at or before t."""
         from viewer.scene import LinkHealth, SceneFrame
 
         k = self.index_at(t)
@@ -150,8 +152,8 @@ class ReplayApp:
         spacing = float(np.median([x for x in lens if x > 0])) if any(x > 0 for x in lens) else 10.0
         self.scene = FleetScene(server, self.n, sc.edges, trajectory=sc.trajectory, spacing=spacing)
         g = server.gui
-        self.slider = g.add_slider("time (s)", min=0.0, max=max(self.playback.t_end, self.h), step=self.h,
-                                   initial_value=0.0)
+        self.slider = g.add_slider("time (s)", min=self.t0, max=max(self.playback.t_end, self.t0 + self.h),
+                                   step=self.h, initial_value=self.t0)
         self.play = g.add_button("play / pause")
         self.speed = g.add_dropdown("speed", options=SPEEDS, initial_value="1")
         self.info = g.add_markdown("")
@@ -168,7 +170,7 @@ class ReplayApp:
             with self._lock:
                 self.playback.playing = not self.playback.playing
                 if self.playback.playing and self.playback.t >= self.playback.t_end:
-                    self.playback.seek(0.0)
+                    self.playback.seek(self.t0)
 
         @self.speed.on_update
         def _(_e) -> None:
