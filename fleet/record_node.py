@@ -34,6 +34,9 @@ import numpy as np
 from fleet import keys, wire
 from fleet.recording import FLUSH_S, VISUAL_HZ, RecordingError, RecordingWriter, options_of, run_meta
 
+#: the run options (with a value) the recorder takes from a launcher's node options
+RUN_VALUE_OPTIONS = ("--run", "--controller", "--case", "--reference", "--t-end", "--control-rate", "--seed",
+                     "--netem", "--stale", "--time-mode")
 #: wire leaves published once per control step by each vessel (counted by step number)
 PER_STEP_LEAVES = ("state", "tau", "tx", "rx")
 
@@ -220,7 +223,7 @@ def port_or_zero(text: str) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    from fleet.options import pace_value, positive_seconds, rate_hz, run_id, seed_value
+    from fleet.options import positive_seconds, rate_hz, run_id, seed_value
     from fleet.session import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="fleet record", description="Record a running fleet to an MCAP file.")
@@ -236,6 +239,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--control-rate", type=rate_hz, default=None)
     p.add_argument("--seed", type=seed_value, default=None)
     p.add_argument("--netem", default=None, metavar="SPEC")
+    p.add_argument("--stale", default=None, choices=("hold", "predict", "drop"), help="kept in the options")
     p.add_argument("--time-mode", default="lockstep", choices=("lockstep", "realtime"), dest="time_mode")
     p.add_argument("--visual-hz", type=rate_hz, default=VISUAL_HZ, help="sim Hz of the Foxglove scene channels")
     p.add_argument("--flush-s", type=positive_seconds, default=FLUSH_S,
@@ -246,11 +250,6 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--foxglove", type=port_or_zero, nargs="?", const=8765, default=None, metavar="PORT",
                    help="also serve the channels live to Foxglove at ws://127.0.0.1:PORT (default 8765; loopback only)")
     p.add_argument("--ident", default="0", help="this recorder's liveliness ident (logger/<ident>)")
-    # accepted (and ignored) so that a launcher can pass every node the same options
-    p.add_argument("--telemetry-hz", type=rate_hz, default=20.0, help=argparse.SUPPRESS)
-    p.add_argument("--start-timeout", type=positive_seconds, default=120.0, help=argparse.SUPPRESS)
-    p.add_argument("--forever", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--pace", type=pace_value, default=0.0, help=argparse.SUPPRESS)
     add_zenoh_args(p)
     return p
 
@@ -279,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fleet record: {exc}", file=sys.stderr)
         return 2
     opts = options_of(run, netem=args.netem, mode=args.time_mode) if run is not None else {"mode": args.time_mode}
+    opts["stale"] = args.stale
     meta = run_meta(source="record", scenario_path=args.scenario, scenario_text=text, options=opts,
                     argv=["fleet", "record", *argv], run_id=args.run)
     n = run.n if run is not None else 64
@@ -353,7 +353,13 @@ def recorder_argv(*, py: list[str], file: str, node_args: list[str], endpoint: s
     """The recorder's command line in a `fleet run`: ``node_args`` are the options every node gets
     (the scenario first), ``endpoint`` the router's, ``plant_result`` the plant's --result file."""
     extra = ["--plant-result", str(plant_result)] if plant_result else []
-    return py + ["record", str(Path(file).resolve()), "--scenario", node_args[0], *node_args[1:],
+    picked: list[str] = []
+    rest = list(node_args[1:])
+    while rest:  # only the options this node knows: a launcher may give its nodes more
+        tok = rest.pop(0)
+        if tok in RUN_VALUE_OPTIONS and rest:
+            picked += [tok, rest.pop(0)]
+    return py + ["record", str(Path(file).resolve()), "--scenario", node_args[0], *picked,
                  "--connect", endpoint, *extra]
 
 

@@ -375,3 +375,17 @@ def test_unwritable_outputs_are_one_line_errors(sim_recording, tmp_path):
     _one_line_error(_fleet("report", str(sim_recording[0]), "--out", str(blocker / "sub")), "cannot write")
     _one_line_error(_fleet("export", str(sim_recording[0]), "--csv", str(blocker / "sub")), "cannot write")
     _one_line_error(_fleet("sim", *SIM_ARGS, "--record", str(blocker / "sub" / "x.mcap")), "cannot write")
+
+
+def test_recorder_argv_takes_only_the_options_it_knows():
+    """A launcher's node options (any, present or future) give a recorder command line it accepts."""
+    from fleet.record_node import parser, recorder_argv
+
+    node_args = [str(PAPER), "--controller", "lc", "--case", "nominal", "--run", "r1", "--time-mode", "lockstep",
+                 "--telemetry-hz", "20.0", "--start-timeout", "120", "--stale", "drop", "--forever", "--pace", "2.0",
+                 "--some-future-flag", "x", "--control-rate", "100"]
+    argv = recorder_argv(py=["py"], file="f.mcap", node_args=node_args, endpoint="tcp/127.0.0.1:1", plant_result="r.npz")
+    args = parser().parse_args(argv[2:])
+    assert (args.controller, args.run, args.stale, args.control_rate, args.scenario) == ("lc", "r1", "drop", 100.0,
+                                                                                         str(PAPER))
+    assert args.connect == ["tcp/127.0.0.1:1"] and args.plant_result == "r.npz"
