@@ -260,6 +260,9 @@ def test_recorder_message_path_reports_engine_metrics(tmp_path):
             ls = wire.LinkStatsMsg(step=k, t=t, links={"1->2": wire.LinkStat(sent=k + 1, delivered=k)})
             rec.on_message(keys.link_stats(run="unit"), wire.encode(ls))
     rec.on_liveliness("fleet/unit/alive/agent/1", False)
+    rec.on_message(keys.formation(run="unit"), wire.encode(wire.Formation(version=2, step=50, t=0.5)))
+    rec.on_message(keys.netem_config(run="unit"), wire.encode(wire.NetemConfig(version=1, spec="2->3: cut", step=60,
+                                                                              t=0.6)))
     counts = rec.counts()
     w.close(result={"wall_s": res.wall_s}, counts=counts)
     assert counts["dropped"] == {"fleet/unit/vessel/1/state": 1}
@@ -273,6 +276,9 @@ def test_recorder_message_path_reports_engine_metrics(tmp_path):
     assert r.json("/events/liveliness") == [{"key": "fleet/unit/alive/agent/1", "role": "agent", "ident": "1",
                                             "alive": False, "wall": r.json("/events/liveliness")[0]["wall"]}]
     assert len(r.messages["/raw/vessel/3/tx"]) == 100
+    # formation and netem changes, as sent, at their sim time
+    assert [(ns, json.loads(d)[:3]) for ns, d in r.messages["/raw/formation"]] == [(500_000_000, ["Formation", 1, 2])]
+    assert json.loads(r.messages["/raw/netem/config"][0][1])[3] == "2->3: cut"
     assert _validate_all(r) == sum(len(m) for m in r.messages.values())
     assert len(r.messages["/scene"]) == 50  # VISUAL_HZ 50 at 100 Hz: every other step
 
