@@ -9,6 +9,9 @@ Every cell is one task (BLC, one seed) of the paper scenario, `--t-end` simulate
 summary and heatmaps included (what a user waits for). The in-process sweep uses `--jobs` spawned
 workers; lockstep runs `fleet run --mode lockstep` per cell (7 processes each) with `--lockstep-jobs`
 cells at a time. Target (issue 4): in-process >= 10x the cells per minute of lockstep.
+`--lockstep-cells 0` measures the in-process sweep only (for before/after comparisons of the engine:
+run this same file against both trees; `--control-rate 1000` makes the cells engine-bound rather
+than start-up-bound).
 """
 
 from __future__ import annotations
@@ -61,10 +64,14 @@ def main() -> None:
     print(f"paper scenario, {a.t_end:g} s per cell at {a.control_rate:g} Hz control, BLC, links delay x loss")
     res = {}
     for engine, cells, jobs in (("inprocess", a.inprocess_cells, a.jobs), ("lockstep", a.lockstep_cells, a.lockstep_jobs)):
+        if cells == 0:
+            continue
         cpm, wall, counts = measure(engine, cells, jobs, a.t_end, a.control_rate)
         res[engine] = cpm
         print(f"{engine:<10} jobs {jobs}: {cells:3d} cells in {wall:7.1f} s = {cpm:8.1f} cells/min "
               f"({wall / cells:6.2f} s/cell)  {counts}", flush=True)
+    if "lockstep" not in res:
+        return
     ratio = res["inprocess"] / res["lockstep"]
     print(f"ratio in-process / lockstep: {ratio:.1f}x (target >= 10x: {'met' if ratio >= 10 else 'NOT met'})")
 
