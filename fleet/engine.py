@@ -224,6 +224,8 @@ def simulate(
     progress(k, steps) is called between chunks.
     compiled: False forces the per-sample Python path (the reference the compiled one is tested
     against); True (default) compiles everything but acoustic links and unknown link objects.
+    On the compiled path the bus's own `Link`s carry nothing (its scheduled updates are applied):
+    the link statistics are in the result's `links`.
     """
     n, steps, h = run.n, run.steps, run.h
     sc = run.scenario
