@@ -76,6 +76,7 @@ class AgentNode:
         self.traj = pack(sc.trajectory)
         self.formation_version = 0
         self.state_in = wire.FifoInbox() if self.mode == "lockstep" else wire.LatestInbox()
+        self._ahead: wire.VesselState | None = None  # lockstep: a later state seen while waiting for a bundle
         self.rx_in = wire.FifoInbox()
         self.form_in = wire.LatestInbox()
         self.state_dec = wire.Decoder(wire.VesselState)
@@ -203,6 +204,10 @@ class AgentNode:
         return ok
 
     def _next_state(self, step: int) -> wire.VesselState | None:
+        if self._ahead is not None:  # a newer state seen while waiting for a bundle (a rejoin)
+            st, self._ahead = self._ahead, None
+            if st.step >= step:
+                return st
         while not self.stop:
             item = self.state_in.get(timeout=0.05)
             if item is None:
@@ -216,9 +221,18 @@ class AgentNode:
         return None
 
     def _next_bundle(self, step: int) -> wire.PoseBundle | None:
+        """The bundle of ``step``; None if stopped or if a state of a later step arrives first: this
+        agent was lost (frozen past its lease) and the plant has taken it back at that later step,
+        where the netem node waits for its pose (it never gets a bundle of ``step``)."""
         while not self.stop:
             item = self.rx_in.get(timeout=0.05)
             if item is None:
+                for _, payload in self.state_in.drain():
+                    st = self.state_dec.decode(payload)
+                    if st is not None and st.vessel == self.me + 1 and st.step > step:
+                        self._ahead = st
+                if self._ahead is not None:
+                    return None
                 continue
             b = self.rx_dec.decode(item[1])
             if b is None or b.dst != self.me + 1:
@@ -239,6 +253,8 @@ class AgentNode:
                 plant_wall=st.wall)))
             b = self._next_bundle(k)
             if b is None:
+                if self._ahead is not None:
+                    continue  # taken back at a later step: answer that one
                 break
             self._bundle(b)
             self._formation()

@@ -153,6 +153,11 @@ def clock(*, run: str) -> str:
     return f"{run_prefix(run=run)}/clock"
 
 
+def membership(*, run: str) -> str:
+    """``fleet/<run>/membership``: the agents the plant serves from a step on (wire.Membership)."""
+    return f"{run_prefix(run=run)}/membership"
+
+
 def command(*, run: str) -> str:
     """``fleet/<run>/command``: plant commands (pause/resume/reset/disturbance/noise/stop)."""
     return f"{run_prefix(run=run)}/command"

@@ -62,20 +62,21 @@ RESTART_BACKOFF_S = 0.5
 
 
 class Restarts:
-    """--restart on-failure: a realtime agent or netem node that exits with a failure (a crash, a
+    """--restart on-failure: an agent (or, realtime, the netem node) that exits with a failure (a crash, a
     kill) is started again after a back-off (RESTART_BACKOFF_S, doubling), at most ``limit`` times
     per node. An agent restarts with a fresh estimator and controller state (what a rebooted
     vessel computer has; nothing it published is a full controller state) and rejoins at the
     plant's next step; netem restarts with the run's link spec (live changes made before are lost)."""
 
-    def __init__(self, *, policy: str, limit: int) -> None:
+    def __init__(self, *, policy: str, limit: int, mode: str) -> None:
         self.policy, self.limit = policy, limit
+        self.roles = ("agent", "netem") if mode == "realtime" else ("agent",)  # lockstep netem holds the barrier
         self.count: dict[str, int] = {}
         self.due: dict[str, float] = {}  # node name -> monotonic time of its restart
         self.log: list[dict] = []
 
     def wants(self, c: Child) -> bool:
-        return (self.policy == "on-failure" and (c.name.startswith("agent") or c.name == "netem")
+        return (self.policy == "on-failure" and c.name.startswith(self.roles)
                 and c.proc.returncode not in (0, None) and self.count.get(c.name, 0) < self.limit)
 
     def schedule(self, c: Child, *, now: float) -> None:
@@ -143,12 +144,12 @@ def _stop_all(children: list[Child]) -> None:
 class Monitor:
     """The launcher's own zenoh client: clock, link stats and telemetry for the status line."""
 
-    def __init__(self, endpoint: str, run: str) -> None:
+    def __init__(self, endpoint: str, run: str, *, auth_file: str | None = None) -> None:
         from fleet import keys, wire
         from fleet.session import make_config, open_session
 
         self.wire = wire
-        self._cm = open_session(make_config(mode="client", connect=[endpoint]))
+        self._cm = open_session(make_config(mode="client", connect=[endpoint], auth_file=auth_file))
         self.s = self._cm.__enter__()
         self.clock = wire.LatestInbox()
         self.stats = wire.LatestInbox()
@@ -218,9 +219,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record the run to an MCAP file (a recorder node, started before the others)")
     p.add_argument("--restart", default="never", choices=("never", "on-failure"),
-                   help="realtime: start a crashed or killed agent or netem node again (back-off 0.5 s, doubling); "
-                        "an agent rejoins at the plant's next step")
+                   help="start a crashed or killed agent (or, realtime, the netem node) again (back-off 0.5 s, "
+                        "doubling); an agent rejoins at the plant's next step, announced to the netem node")
     p.add_argument("--max-restarts", type=nonneg_int, default=3, metavar="N", help="per node (default 3)")
+    p.add_argument("--auth", default=None, metavar="FILE",
+                   help="zenoh user:password authentication: the router accepts the file's lines, every node "
+                        "(and the launcher) authenticates as its first; clients without it are refused")
     p.add_argument("--allow-slip", action="store_true",
                    help=f"realtime: exit 0 even when the run did not keep real time (it still says SLIPPED; "
                         f"otherwise exit {EXIT_SLIPPED})")
@@ -228,16 +232,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="keep the node-log folder (fleet-<run>-* in the temp directory) after a successful run "
                         "(a failed run always keeps it)")
     args = p.parse_args(argv)
-    if args.restart != "never" and args.mode != "realtime":
-        print("fleet run: --restart needs --mode realtime (a lockstep rejoin at an announced step is not "
-              "built yet)", file=sys.stderr)
-        return 2
     try:
         run = run_spec_from_args(args)
-        for k, ft in enumerate(run.scenario.file.faults):
-            if ft.action in ("cont", "restart") and args.mode != "realtime":
-                raise ValueError(f"{args.scenario}: faults[{k}].action: {ft.action} needs --mode realtime "
-                                 f"(a lockstep rejoin at an announced step is not built yet)")
         from fleet.cli import netem_from_args
 
         netem_from_args(run, args.netem)
@@ -247,6 +243,13 @@ def main(argv: list[str] | None = None) -> int:
     rid = args.run or f"run-{os.getpid()}"
     hosts = None
     try:
+        if args.auth:
+            from fleet.session import read_credentials
+
+            read_credentials(args.auth)
+            if args.hosts:
+                raise HostsError("--auth with --hosts: give each host's nodes a zenoh --config file with "
+                                 "transport/auth instead (README, Several machines)")
         if args.hosts:
             hosts = load_hosts(args.hosts)
             hosts.check_vessels(n=run.n)
@@ -257,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
                 hosts.check_netns()
         elif args.print_only:
             raise HostsError("--print needs --hosts FILE")
-    except HostsError as exc:
+    except ValueError as exc:  # HostsError, a bad --auth file
         print(f"fleet run: {exc}", file=sys.stderr)
         return 2
     port = args.port or (None if hosts else free_tcp_port())
@@ -308,14 +311,15 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         nodes = [(ln.name, ln.local_argv()) for ln in plan.nodes]
         endpoint, mon_endpoint = plan.router_endpoint, plan.monitor_endpoint
     else:
-        routers = [("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid])]
-        conn = ["--connect", endpoint]
+        auth = ["--auth", str(Path(args.auth).resolve())] if args.auth else []
+        routers = [("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid, *auth])]
+        conn = ["--connect", endpoint, *auth]
         nodes = ([("netem", py + ["netem"] + common + conn)]
                  + [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
                  + [("plant", py + ["plant"] + common + conn + ["--result", str(result)])])
         mon_endpoint = endpoint
     children: list[Child] = []
-    restarts = Restarts(policy=args.restart, limit=args.max_restarts)
+    restarts = Restarts(policy=args.restart, limit=args.max_restarts, mode=args.mode)
     from fleet.scenario import node_faults
 
     faults_due = node_faults(run.scenario)
@@ -334,13 +338,15 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             if "router listening" not in line:
                 print(f"fleet run: the {name} did not start:\n{router.tail()}", file=sys.stderr)
                 return 1
-        mon = Monitor(mon_endpoint, rid)
+        mon = Monitor(mon_endpoint, rid, auth_file=args.auth)
         recorder = None
         if args.record:  # subscribed before any node starts, so it misses no step; in no barrier
             from fleet.record_node import recorder_argv, wait_recorder
 
             rec_argv = recorder_argv(py=py, file=args.record, node_args=common, endpoint=endpoint,
                                      plant_result=str(result))
+            if args.auth:
+                rec_argv += ["--auth", str(Path(args.auth).resolve())]
             recorder = Child("recorder", rec_argv, logdir)
             children.append(recorder)
             if not wait_recorder(mon.live, recorder.proc, timeout=args.start_timeout):
@@ -376,7 +382,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 from fleet.runs import registered  # `fleet netem`/`fleet viewer` find this run without flags
 
                 registry = registered(run=rid, endpoint=mon_endpoint, mode=args.mode,
-                                      scenario=str(Path(args.scenario).resolve()))
+                                      scenario=str(Path(args.scenario).resolve()),
+                                      auth=str(Path(args.auth).resolve()) if args.auth else None)
                 registry.__enter__()
             if not ready and time.monotonic() > deadline:
                 print(f"fleet run: nodes not live after {args.start_timeout:.0f} s: "

@@ -279,6 +279,18 @@ class Clock(Msg, frozen=True, kw_only=True):
     paused: bool = False
 
 
+class Membership(Msg, frozen=True, kw_only=True):
+    """Who the plant serves from ``step`` on (``keys.membership``): published, before that step's
+    states, when a lost agent rejoins, so a lockstep netem node waits for its pose from that step
+    and not before (it never got the states of the steps in between)."""
+
+    step: Step
+    members: tuple[VesselId, ...]
+    #: per member: how many times the plant has seen its liveliness token go (an incarnation
+    #: number, so a netem node that sees the departure later still matches the announcement)
+    departures: tuple[NonNegInt, ...] = ()
+
+
 class Hello(Msg, frozen=True, kw_only=True):
     """Start-up handshake (``keys.hello``): a node announces itself."""
 
@@ -310,6 +322,7 @@ MESSAGE_TYPES: tuple[type[Msg], ...] = (
     LinkStatsMsg,
     Command,
     Clock,
+    Membership,
     Hello,
     Ready,
 )

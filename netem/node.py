@@ -63,6 +63,14 @@ class NetemNode:
         session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="tx"), self.tx_in)
         session.declare_subscriber(keys.netem_config(run=self.rid), self.cfg_in)
         self.live = LiveSet(session, run=self.rid)
+        # lockstep membership: an agent whose token went away is waited for again only from the step
+        # the plant announces (wire.Membership), matched by its departure count
+        self.members_in = wire.FifoInbox()
+        self.members_dec = wire.Decoder(wire.Membership)
+        session.declare_subscriber(keys.membership(run=self.rid), self.members_in)
+        self._seen_departures = 0
+        self.departure_count = [0] * self.n
+        self.announced: dict[int, tuple[int, int]] = {}  # agent index -> (departure count, from step)
         self.rx_pubs = [declare_lockstep_publisher(session, keys.pose_rx(run=self.rid, vessel=i + 1)) for i in range(self.n)]
         self.stats_pub = session.declare_publisher(keys.link_stats(run=self.rid))
         self.ack_pub = session.declare_publisher(keys.netem_ack(run=self.rid))
@@ -75,6 +83,29 @@ class NetemNode:
         self.faults = link_schedule(run.scenario)
         if self.bus.acoustic or any(self._makes_acoustic(text) for _, text in self.faults):
             self._subscribe_states()
+
+    def _members(self, k: int) -> set[int]:
+        """Lockstep: the agents (0-based) whose pose of step ``k`` to wait for: token alive, and never
+        lost, or announced by the plant as a member again from a step <= k (a rejoined agent gets no
+        state before that step, so it sends no pose)."""
+        for _, payload in self.members_in.drain():
+            m = self.members_dec.decode(payload)
+            if m is None:
+                continue
+            for a, c in zip(m.members, m.departures or (0,) * len(m.members)):
+                if 1 <= a <= self.n and c >= self.announced.get(a - 1, (-1, 0))[0]:
+                    self.announced[a - 1] = (c, m.step)
+        for role, ident, _ in self.live.departed[self._seen_departures:]:
+            self._seen_departures += 1
+            if role == "agent" and ident.isdigit() and 1 <= int(ident) <= self.n:
+                self.departure_count[int(ident) - 1] += 1
+        out = set()
+        for a in (x - 1 for x in self.live.agents() if 1 <= x <= self.n):
+            lost = self.departure_count[a]
+            count, step = self.announced.get(a, (-1, 0))
+            if lost == 0 or (count >= lost and step <= k):
+                out.add(a)
+        return out
 
     def _faults_due(self, *, sim_t: float, bus_t: float) -> None:
         """Apply the scheduled link faults due at simulated time ``sim_t`` (s), at bus time ``bus_t`` (s)."""
@@ -183,7 +214,7 @@ class NetemNode:
                     held.setdefault(p.step, {})[p.src - 1] = p
             self._drain_states(lockstep=True)
             while not self.stop:
-                live = {a - 1 for a in self.live.agents()}
+                live = self._members(self.k)
                 got = held.get(self.k, {})
                 if not live or not live <= set(got):
                     break

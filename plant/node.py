@@ -56,6 +56,10 @@ class PlantNode:
         self.overruns = 0
         self.dead: dict[int, float] = {}  # vessel index -> wall time it was marked dead
         self.t_sim = 0.0
+        self.k_now = 0
+        self._seen_departures = 0
+        self.departure_count = np.zeros(n, dtype=int)
+        self.members_pub = declare_lockstep_publisher(session, keys.membership(run=self.rid))
         # every departure: [vessel id, sim s it was marked dead, sim s it rejoined or nan]
         self.departures: list[list[float]] = []
         self.pending: dict[int, dict[int, wire.Control]] = {}
@@ -120,19 +124,31 @@ class PlantNode:
         token is back (a frozen process resumed, a restarted one) is live again from this step on,
         so it is sent this step's state and the plant waits for its tau again."""
         alive = self.live.agents()
+        gone = set()  # token deletions seen since the last call (also a token already back)
+        for role, ident, _ in self.live.departed[self._seen_departures:]:
+            self._seen_departures += 1
+            if role == "agent" and ident.isdigit() and 1 <= int(ident) <= self.n:
+                gone.add(int(ident) - 1)
+                self.departure_count[int(ident) - 1] += 1
+        rejoined = False
         for i in range(self.n):
-            if (i + 1) not in alive and i not in self.dead and self.started:
+            if ((i + 1) not in alive or i in gone) and i not in self.dead and self.started:
                 self.dead[i] = time.monotonic()
                 self.departures.append([i + 1, self.t_sim, float("nan")])
                 print(f"fleet plant: agent {i + 1} lost at t={self.t_sim:.3f} s (its vessel gets zero thrust)",
                       file=sys.stderr, flush=True)
-            elif rejoin and (i + 1) in alive and i in self.dead:
+            elif rejoin and (i + 1) in alive and i in self.dead and i not in gone:
                 del self.dead[i]
+                rejoined = True
                 for d in reversed(self.departures):
                     if d[0] == i + 1:
                         d[2] = self.t_sim
                         break
                 print(f"fleet plant: agent {i + 1} rejoined at t={self.t_sim:.3f} s", file=sys.stderr, flush=True)
+        if rejoined:  # before this step's states: a lockstep netem waits for its pose from this step on
+            members = tuple(i + 1 for i in range(self.n) if i not in self.dead)
+            self.members_pub.put(wire.encode(wire.Membership(
+                step=self.k_now, members=members, departures=tuple(int(self.departure_count[m - 1]) for m in members))))
         return alive
 
     # ---- the run ----------------------------------------------------------------------------
@@ -200,7 +216,7 @@ class PlantNode:
                     next_tick = time.perf_counter()
             noise = draw_fleet(self.noises)[0]
             meas = measure(self.x, noise)
-            self.t_sim = t
+            self.t_sim, self.k_now = t, k
             self._update_dead(rejoin=True)
             self.publish_states(k, t, meas)
             if k % clock_every == 0:

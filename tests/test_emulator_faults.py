@@ -266,13 +266,17 @@ def _new_pid(fr, words: tuple[str, ...], old: int) -> int | None:
         return None
 
 
-def test_killed_agent_is_restarted_and_the_formation_recovers_realtime(tmp_path):
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
     """`--restart on-failure`: SIGKILL of agent 3 mid-run; the launcher starts it again (fresh
-    estimator), it rejoins at the plant's next step, its vessel is controlled again and the fleet's
-    consensus error falls back (measured here: |e| 40 at the rejoin, 1.8 ten seconds later)."""
+    estimator), it rejoins at the plant's next step (lockstep: announced to the netem node), its
+    vessel is controlled again and the fleet's consensus error falls back (measured here, realtime:
+    |e| 58 after the rejoin, 6.6 ten seconds later)."""
     rate = 100
-    args = [str(PAPER), "--mode", "realtime", "--control-rate", str(rate), "--forever", "--t-end", "120",
+    args = [str(PAPER), "--mode", mode, "--control-rate", str(rate), "--forever", "--t-end", "120",
             "--restart", "on-failure", "--json", "--allow-slip", "--trace", str(tmp_path / "rt.npz")]
+    if mode == "lockstep":
+        args += ["--pace", "1"]  # the restart takes seconds of wall time: keep the sim near it
     with fleet_run(args, tmp_path, tag="restart") as fr:
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s:
@@ -310,7 +314,7 @@ def test_killed_agent_is_restarted_and_the_formation_recovers_realtime(tmp_path)
     peak = float(en[(t >= t_back) & (t <= t_back + 2.0)].max())
     final = float(en[-1])
     print(f"\nagent 3 restarted: lost at {dep[0]['lost_t']:.2f} s, rejoined at {t_back:.2f} s (sim); |e| {peak:.2f} "
-          f"after the rejoin, {final:.3f} at {t[-1]:.1f} s; late steps {100 * rep['late_ratio']:.1f} %")
+          f"after the rejoin, {final:.3f} at {t[-1]:.1f} s; late steps {100 * (rep.get('late_ratio') or 0.0):.1f} %")
     assert final < 0.5 * peak, f"|e| did not fall back: {peak:.3f} after the rejoin, {final:.3f} at the end"
 
 

@@ -33,9 +33,3 @@ def test_status_words():
     assert run_status({**base, "diverged": True, "realtime_kept": False}, interrupted=False) == "DIVERGED"
     assert run_status({**base, "realtime_kept": False}, interrupted=True).startswith("interrupted")
 
-
-def test_restart_in_lockstep_is_refused(capsys):
-    from fleet.launcher import main
-
-    assert main(["scenarios/paper.toml", "--restart", "on-failure"]) == 2
-    assert "--restart needs --mode realtime" in capsys.readouterr().err
