@@ -23,6 +23,7 @@ from fleet.session import (
     DEFAULT_ROUTER_PORT,
     add_zenoh_args,
     free_tcp_port,
+    is_loopback_endpoint,
     make_config,
     open_session,
     router_endpoint,
@@ -73,10 +74,14 @@ def main(argv: list[str] | None = None) -> int:
             config_file=args.config,
             lease_ms=args.lease_ms,
             allow_nonlocal=args.allow_nonlocal,
+            auth_file=args.auth,
         )
     except (ValueError, TypeError) as e:
         print(f"fleet router: {e}", file=sys.stderr)
         return 2
+    if args.auth is None and not all(is_loopback_endpoint(ep) for ep in listen):
+        print(f"fleet router: WARNING: listening on {' '.join(listen)} without --auth: anyone who can reach "
+              "this address can read the fleet and publish Formation and netem changes to it", file=sys.stderr)
 
     # Block SIGTERM/SIGINT before zenoh starts its threads (they inherit the mask), so the
     # signal stays pending for sigwait in this thread. A handler (instead of SIG_IGN, which a

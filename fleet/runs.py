@@ -3,7 +3,7 @@ attaching commands (`fleet netem`, `fleet viewer`, `fleet record`) find them whe
 is given.
 
 One small JSON file per run in ``<temp dir>/fleet-runs-<uid>/<run>.json``: ``{"run", "endpoint",
-"pid", "mode", "scenario", "started"}``; written when the fleet is ready, removed when the launcher
+"pid", "mode", "scenario", "started", "auth"}`` (the path of its auth file, never a password); written when the fleet is ready, removed when the launcher
 ends. A file whose launcher is gone (SIGKILL) is ignored and removed by the next lookup.
 """
 
@@ -39,14 +39,14 @@ def _alive(pid: int) -> bool:
 
 
 @contextlib.contextmanager
-def registered(*, run: str, endpoint: str, mode: str, scenario: str) -> Iterator[Path]:
+def registered(*, run: str, endpoint: str, mode: str, scenario: str, auth: str | None = None) -> Iterator[Path]:
     """Register a running fleet for the lifetime of the ``with`` block."""
     d = registry_dir()
     d.mkdir(mode=0o700, exist_ok=True)
     path = d / f"{run}.json"
     tmp = d / f".{run}.{os.getpid()}.tmp"
     tmp.write_text(json.dumps({"run": run, "endpoint": endpoint, "pid": os.getpid(), "mode": mode,
-                               "scenario": scenario, "started": time.time()}))
+                               "scenario": scenario, "started": time.time(), "auth": auth}))
     os.replace(tmp, path)  # atomic: a reader sees the whole file or none
     try:
         yield path
@@ -108,4 +108,9 @@ def resolve_args(args: argparse.Namespace) -> None:
         if args.run is None:
             args.run = "default"
         return
+    given = bool(args.connect)
     args.run, args.connect = resolve_run(run=args.run, connect=args.connect)
+    if not given and getattr(args, "auth", None) is None:  # found here: its auth file too, if any
+        rec = next((r for r in live_runs() if r["run"] == args.run), None)
+        if rec is not None and rec.get("auth"):
+            args.auth = rec["auth"]

@@ -36,6 +36,7 @@ import threading
 import time
 import weakref
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -142,6 +143,7 @@ def make_config(
     lease_ms: int = DEFAULT_LEASE_MS,
     port: int | None = None,
     allow_nonlocal: bool = False,
+    auth_file: str | None = None,
 ) -> zenoh.Config:
     """A zenoh.Config that is safe by default.
 
@@ -156,6 +158,10 @@ def make_config(
     - ``allow_nonlocal``: permit non-loopback endpoints (multi-host runs). Without it a listen
       or connect endpoint that is not loopback raises ValueError, and multicast scouting enabled
       by a config file is refused.
+
+    - ``auth_file``: zenoh user/password authentication (:func:`read_credentials`): a router
+      accepts only the ``user:password`` lines of the file (its dictionary); a client or peer
+      authenticates as the file's first line.
 
     Multicast scouting and gossip are off unless a config file turns them on explicitly (which
     needs ``allow_nonlocal`` for multicast).
@@ -209,10 +215,38 @@ def make_config(
     gossip = _get(config, "scouting/gossip/enabled") if config_file else None
     _insert(config, "scouting/gossip/enabled", bool(gossip))
 
+    if auth_file is not None:
+        user, password = read_credentials(auth_file)[0]
+        usrpwd = {"user": user, "password": password}
+        if mode == "router":
+            usrpwd["dictionary_file"] = str(Path(auth_file).resolve())
+        _insert(config, "transport/auth/usrpwd", usrpwd)
+
     # short lease, keep-alive matched, so a frozen node is noticed within ~1 s
     _insert(config, "transport/link/tx/lease", lease_ms)
     _insert(config, "transport/link/tx/keep_alive", KEEP_ALIVE_PER_LEASE)
     return config
+
+
+def read_credentials(path: str | Path) -> list[tuple[str, str]]:
+    """The ``user:password`` lines of an auth file (blank lines and ``#`` comments skipped), the
+    format of zenoh's usrpwd ``dictionary_file``; ValueError naming the file and line otherwise."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--auth {path}: cannot read it ({exc})") from None
+    out = []
+    for no, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        user, sep, password = line.partition(":")
+        if not sep or not user or not password or any(c.isspace() for c in user):
+            raise ValueError(f"--auth {path}: line {no}: expected user:password")
+        out.append((user, password))
+    if not out:
+        raise ValueError(f"--auth {path}: no user:password line")
+    return out
 
 
 def _flatten_endpoints(value: Any, mode: str) -> list[str]:
@@ -263,6 +297,10 @@ def add_zenoh_args(
         help="allow non-loopback endpoints (multi-host runs); off by default",
     )
     g.add_argument(
+        "--auth", default=None, metavar="FILE",
+        help="user:password authentication: a router accepts the file's lines, a client uses its first",
+    )
+    g.add_argument(
         "--lease-ms", type=positive_int, default=DEFAULT_LEASE_MS,
         help=f"transport lease in ms (default {DEFAULT_LEASE_MS}: a frozen node is noticed in <1 s)",
     )
@@ -289,6 +327,7 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
         config_file=getattr(args, "config", None),
         lease_ms=getattr(args, "lease_ms", DEFAULT_LEASE_MS),
         allow_nonlocal=bool(getattr(args, "allow_nonlocal", False)),
+        auth_file=getattr(args, "auth", None),
     )
 
 
