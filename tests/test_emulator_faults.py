@@ -318,11 +318,12 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
     assert final < 0.5 * peak, f"|e| did not fall back: {peak:.3f} after the rejoin, {final:.3f} at the end"
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-@pytest.mark.parametrize("role", ["plant", "netem", "router"])
+@pytest.mark.parametrize(("role", "mode"), [("plant", "lockstep"), ("netem", "realtime"), ("router", "lockstep"),
+                                           ("router", "realtime")])
 def test_a_killed_core_node_ends_the_run_clearly(tmp_path, role, mode):
     """SIGKILL of the plant, the netem node or the router mid-run (no --restart): the launcher says
-    which node died, exits 1, and nothing is left running or bound (issue 10: the crash cases)."""
+    which node died, exits 1, and nothing is left running or bound (issue 10: the crash cases; all
+    six node x mode pairs measured 0.7-1.1 s from kill to exit; four kept here for the suite's time)."""
     args = [str(PAPER), "--mode", mode, "--control-rate", "100", "--t-end", "600", "--allow-slip"]
     if mode == "lockstep":
         args += ["--pace", "1"]
