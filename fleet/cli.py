@@ -46,8 +46,11 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
 
 def run_spec_from_args(args: argparse.Namespace):
     """Load the scenario and resolve the run options (raises ScenarioError with the field named)."""
-    from fleet.scenario import configure, load_scenario
+    from fleet.scenario import ScenarioError, configure, load_scenario
 
+    for name in ("t_end", "control_rate", "seed"):  # Python 3.11's argparse gives [] for `--seed=--`
+        if isinstance(getattr(args, name, None), list):
+            raise ScenarioError(f"--{name.replace('_', '-')}: expected a value, got '--'")
     sc = load_scenario(args.scenario)
     if getattr(args, "stale", None) is not None:  # --stale overrides [stale] policy for every node alike
         import dataclasses

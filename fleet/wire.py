@@ -285,6 +285,7 @@ class Membership(Msg, frozen=True, kw_only=True):
     and not before (it never got the states of the steps in between)."""
 
     step: Step
+    t: Finite
     members: tuple[VesselId, ...]
     #: per member: how many times the plant has seen its liveliness token go (an incarnation
     #: number, so a netem node that sees the departure later still matches the announcement)

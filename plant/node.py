@@ -148,7 +148,7 @@ class PlantNode:
         if rejoined:  # before this step's states: a lockstep netem waits for its pose from this step on
             members = tuple(i + 1 for i in range(self.n) if i not in self.dead)
             self.members_pub.put(wire.encode(wire.Membership(
-                step=self.k_now, members=members, departures=tuple(int(self.departure_count[m - 1]) for m in members))))
+                step=self.k_now, t=self.t_sim, members=members, departures=tuple(int(self.departure_count[m - 1]) for m in members))))
         return alive
 
     # ---- the run ----------------------------------------------------------------------------

@@ -50,6 +50,7 @@ def _samples() -> list[wire.Msg]:
         wire.LinkStatsMsg(step=10, t=0.01, links={"1->2": wire.LinkStat(sent=3, delay_mean_ms=50.0)}),
         wire.Command(name="set_noise", args={"std": 0.1, "vessel": 2}, t=0.25),
         wire.Clock(step=5, t=0.005, wall=1.7e9),
+        wire.Membership(step=7, t=0.07, members=(1, 2, 4), departures=(0, 1, 0)),
         wire.Hello(role="agent", ident="3", pid=12, t=0.5),
         wire.Ready(role="agent", ident="3", t=0.5),
     ]

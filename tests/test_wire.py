@@ -73,7 +73,7 @@ def _samples() -> list[wire.Msg]:
         Command(name="set_noise", args={"std": 0.1, "vessel": 2, "on": True, "dist": "normal"}),
         Command(name="pause"),
         Clock(step=5, t=0.005, wall=1.7e9, mode="realtime"),
-        Membership(step=7, members=(1, 2, 4), departures=(0, 1, 0)),
+        Membership(step=7, t=0.07, members=(1, 2, 4), departures=(0, 1, 0)),
         Hello(role="agent", ident="3", pid=1234),
         Ready(role="agent", ident="3", step=0),
     ]
