@@ -85,7 +85,9 @@ def main() -> int:
                             killed = True
                             print(f"  SIGKILL agent {victim} at t = {c.t:.2f} s (sim), "
                                   f"{time.monotonic() - t_ready:.1f} s after ready", flush=True)
-                end = rss_by_role(fr)
+                now_rss = rss_by_role(fr)
+                if early is not None and set(early) <= set(now_rss):  # the last sample with every role alive
+                    end = now_rss
                 time.sleep(0.5)
         rc = fr.wait(timeout=300)
     finally:
