@@ -57,6 +57,12 @@ class Child:
             return ""
 
 
+#: the nodes' zenoh lease in lockstep, ms. A killed node is still noticed in milliseconds (its socket
+#: closes); the lease only decides when a frozen one is dropped. At the realtime default (500 ms) a
+#: node starved of CPU on a loaded machine lost its token for a moment mid-run (seen in a CI run: two
+#: lockstep fleets at once beside a busy core; the plant dropped and retook an agent, and the result
+#: left the engine's), which a deterministic run must not do.
+LOCKSTEP_LEASE_MS = 3000
 #: first back-off of --restart on-failure, s; doubled at each restart of the same node
 RESTART_BACKOFF_S = 0.5
 
@@ -273,6 +279,8 @@ def main(argv: list[str] | None = None) -> int:
                       ("--seed", args.seed), ("--netem", args.netem), ("--stale", args.stale)):
         if val is not None:
             common += [flag, str(val)]
+    if args.mode == "lockstep":  # see LOCKSTEP_LEASE_MS
+        common += ["--lease-ms", str(LOCKSTEP_LEASE_MS)]
     if args.forever:
         common.append("--forever")
     if args.pace:
