@@ -99,8 +99,12 @@ def test_recorder_sigkill_sigterm_fleet_unaffected(tmp_path):
         assert c["gaps"] == 0 and c["received"] >= 150, (key, c)
     assert _validate_all(rec1) == sum(len(m) for m in rec1.messages.values())
     late = _report(f1, tmp_path / "r1")  # it joined the running fleet: reported from its first step
-    st = rec1.meta_json("fleet.counts")["per_step"]["vessel/1/state"]
-    assert late["sim_s"] == pytest.approx((st["last_step"] + 1) / 100)
+    per_step = rec1.meta_json("fleet.counts")["per_step"]
+    st = per_step["vessel/1/state"]
+    # the report ends at the last step with every vessel's state (SIGTERM may land between a step's
+    # states: seen in CI, vessel 1 had step 347 and the report ended at 346); no state key has gaps
+    last_all = min(c["last_step"] for k, c in per_step.items() if k.endswith("/state"))
+    assert late["sim_s"] == pytest.approx((last_all + 1) / 100)
     assert json.loads((tmp_path / "r1" / "recording.json").read_text())["first_step"] >= st["first_step"] > 0
     # SIGKILL: refused as truncated without --partial; with it, every step up to close to the kill
     r = subprocess.run(FLEET + ["report", str(f0), "--out", str(tmp_path / "r0")], capture_output=True, text=True,
