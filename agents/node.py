@@ -19,10 +19,10 @@ import numpy as np
 from agents.controllers import THETA, VARTHETA, VHAT, controller_step
 from agents.neighbours import NeighbourTable
 from fleet import keys, wire
-from fleet.cli import run_spec_from_args, stale_from_run
-from fleet.engine import reference_all
+from fleet.closedloop import reference_all
 from fleet.nodeutil import StopFlag, node_parser, wait_matching
 from fleet.reference import pack
+from fleet.runspec import run_spec_from_args, stale_from_run
 from fleet.scenario import ScenarioError
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 

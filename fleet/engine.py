@@ -26,15 +26,14 @@ from numba import njit
 
 from agents.controllers import agent_step, controller_step
 from agents.neighbours import NeighbourTable, StalePolicy
+from fleet.closedloop import DIVERGENCE_LIMIT, check_divergence, measure, reference_all  # noqa: F401  (re-exported)
 from fleet.kinematics import eta_dot
 from fleet.linkplan import compile_links
-from fleet.reference import pack, reference_eval
+from fleet.reference import pack
 from fleet.scenario import RunSpec
 from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise, draw_fleet
 
-#: |eta - eta^d| or |nu| above this counts as divergence (m, rad, m/s)
-DIVERGENCE_LIMIT = 1e4
 CHUNK = 1000
 
 
@@ -77,40 +76,6 @@ def _alloc(k: int, n: int, record_theta: bool) -> dict[str, np.ndarray]:
     out = {name: np.empty((k, n, 6)) for name in ("eta", "nu", "tau", "e", "z", "v_hat", "vartheta", "eta_d")}
     out["theta"] = np.empty((k, n, 24)) if record_theta else np.empty((0, n, 24))
     return out
-
-
-@njit(cache=True, inline="always")
-def measure(x: np.ndarray, noise: np.ndarray) -> np.ndarray:
-    """What the sensors read: x (N x 12) + noise (N x 12)."""
-    return x + noise
-
-
-@njit(cache=True)
-def reference_all(traj: np.ndarray, offsets: np.ndarray, t: float) -> np.ndarray:
-    """(N x 3 x 6) per-vessel reference: the shared trajectory shifted by each vessel's offset h_i."""
-    n = offsets.shape[0]
-    r = reference_eval(traj, t)
-    out = np.empty((n, 3, 6))
-    for i in range(n):
-        out[i] = r
-        out[i, 0] = r[0] + offsets[i]
-    return out
-
-
-@njit(cache=True)
-def check_divergence(x: np.ndarray, tau: np.ndarray, ref: np.ndarray, limit: float) -> bool:
-    """A NaN/inf anywhere, or |eta_i - eta_i^d| or |nu_i| above limit."""
-    for i in range(x.shape[0]):
-        de = 0.0
-        dv = 0.0
-        for k in range(6):
-            if not (np.isfinite(x[i, k]) and np.isfinite(x[i, 6 + k]) and np.isfinite(tau[i, k])):
-                return True
-            de += (x[i, k] - ref[i, 0, k]) ** 2
-            dv += x[i, 6 + k] ** 2
-        if de > limit * limit or dv > limit * limit:
-            return True
-    return False
 
 
 POLICY_CODE = {"hold": 0, "predict": 1, "drop": 2}

@@ -23,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet.cli import add_run_options, run_spec_from_args
+from fleet.cli import add_run_options
 from fleet.hosts import HostsError, load_hosts, plan_run
 from fleet.nodeutil import StopFlag, child_env, die_with_parent
 from fleet.options import nonneg_int, pace_value, port_value, positive_seconds, rate_hz, run_id
+from fleet.runspec import run_spec_from_args
 from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
 
@@ -240,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         run = run_spec_from_args(args)
-        from fleet.cli import netem_from_args
+        from fleet.runspec import netem_from_args
 
         netem_from_args(run, args.netem)
     except (ScenarioError, ValueError) as exc:

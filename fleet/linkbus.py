@@ -181,3 +181,40 @@ class LinkBus:
     def stats(self) -> dict[str, dict]:
         """Per directed link "i->j" (1-based): the link's statistics as a dict."""
         return {f"{j + 1}->{i + 1}": lk.stats.as_dict() for (j, i), lk in sorted(self.links.items())}
+
+
+# timed link changes for the engine (no engine change needed)
+
+
+class ScheduledLinks:
+    """A `LinkBus` whose spec changes at given sim times, for `fleet.engine.simulate(links=...)`
+    (`fleet.runspec.engine_links` builds one for a scenario's [[faults]] link entries).
+
+    schedule: [(t, text), ...], each text a live update as `LinkBus.apply_update` takes it
+    ("2<->3: cut" replaces that link's spec; "*: delay 20ms" sets every link and clears overrides).
+    An update at time t takes effect before the first pose published at a sample time >= t (the same
+    "defined step" as a lockstep live change). Messages in flight keep their schedule.
+    """
+
+    def __init__(self, bus, schedule: list[tuple[float, str]]) -> None:
+        self.bus = bus
+        self.pending = sorted(schedule, key=lambda p: p[0])
+        self.applied: list[tuple[float, float, str]] = []
+        """(scheduled t, sample t it took effect, text)"""
+
+    def _advance(self, t: float) -> None:
+        while self.pending and self.pending[0][0] <= t + 1e-9:
+            ts, text = self.pending.pop(0)
+            self.bus.apply_update(text, t=t)
+            self.applied.append((ts, t, text))
+
+    def publish(self, *, src: int, t: float, **kw) -> None:
+        self._advance(t)
+        self.bus.publish(src=src, t=t, **kw)
+
+    def deliver(self, *, dst: int, t: float):
+        self._advance(t)
+        return self.bus.deliver(dst=dst, t=t)
+
+    def __getattr__(self, name: str):
+        return getattr(self.bus, name)

@@ -62,8 +62,8 @@ def die_with_parent(sig: int = signal.SIGTERM):
 
 def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """The options every node takes: the run's options (as `fleet sim`), the run id, the mode, zenoh flags."""
-    from fleet.cli import add_run_options
     from fleet.options import pace_value, positive_seconds, rate_hz, run_id
+    from fleet.runspec import add_run_options
 
     p = argparse.ArgumentParser(prog=prog, description=description)
     add_run_options(p)

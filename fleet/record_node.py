@@ -104,7 +104,7 @@ class Recorder:
         self._traj = None
         self._reference_all = None
         if run is not None:  # imported (and its compiled code loaded) before the run, not at its first step
-            from fleet.engine import reference_all
+            from fleet.closedloop import reference_all
             from fleet.reference import pack
 
             self._traj = pack(run.scenario.trajectory)

@@ -72,7 +72,7 @@ def run_of(rec: Recording) -> Any:
 def assemble(rec: Recording) -> RecordedRun:
     """Every control step of the recording, in step order: from the first step with every vessel's
     true state (0, unless the recorder joined a running fleet) while every vessel's state is there."""
-    from fleet.engine import DIVERGENCE_LIMIT, check_divergence, reference_all
+    from fleet.closedloop import DIVERGENCE_LIMIT, check_divergence, reference_all
     from fleet.reference import pack
 
     run = run_of(rec)

@@ -66,8 +66,8 @@ A worker process that dies (segfault, os._exit) does not stop a local sweep: the
 are re-run one by one in a fresh process and the one that kills its process again is recorded as
 crashed. On a Dask cluster the scheduler's own retry policy applies (KilledWorker -> crashed).
 
-Also here: `ScheduledLinks`, a wrapper of a `LinkBus` that applies timed live updates ("at t = 5 s
-cut 2<->3") while `fleet.engine.simulate` runs, without an engine change.
+`ScheduledLinks` (a wrapper of a `LinkBus` that applies timed live updates, "at t = 5 s cut 2<->3",
+while `fleet.engine.simulate` runs) lives in `fleet.linkbus` and is re-exported here.
 """
 
 from __future__ import annotations
@@ -204,7 +204,7 @@ def task_id(*, cell: dict[str, str], controller: str, seed: int) -> str:
 def fleet_spec(run, text: str):
     """The fleet link model of a task (None = ideal): `fleet sim`/`fleet run`'s own rule, i.e. the
     --netem text replaces the scenario's [netem] table, an empty text keeps it."""
-    from fleet.cli import netem_from_args
+    from fleet.runspec import netem_from_args
 
     return netem_from_args(run, text or None)
 
@@ -291,20 +291,14 @@ def run_inprocess(task: dict) -> dict:
     t0 = time.perf_counter()
     row = _base_row(task)
     try:
-        from agents.neighbours import StalePolicy
-        from fleet.cli import engine_links
         from fleet.engine import simulate
         from fleet.metrics import metrics_of
+        from fleet.runspec import engine_links, engine_stale
 
         run = _load_run(task)
         spec = fleet_spec(run, task["netem"])
-        st = run.scenario.file.stale
         links = engine_links(run, spec)  # with the scenario's link faults, as `fleet sim`
-        stale = None
-        if task.get("stale"):
-            stale = StalePolicy.from_table(policy=task["stale"], timeout=st.timeout)
-        elif links is not None or st.policy != "hold" or st.per_agent:
-            stale = StalePolicy.from_table(policy=st.policy, timeout=st.timeout, per_agent=dict(st.per_agent))
+        stale = engine_stale(run, links, policy=task.get("stale"))  # the sweep's stale axis, if any
         res = simulate(run, links=links, stale=stale, record_theta=False)
         m = metrics_of(res, run)
         if task.get("record"):
@@ -1142,41 +1136,13 @@ def exit_code(res: SweepOutcome) -> int:
     return 0
 
 
-# ----------------------------------------------------------------------------------------------
-# timed link changes for the engine (no engine change needed)
+def __getattr__(name: str):
+    """`fleet.sweep.ScheduledLinks`: it lives in `fleet.linkbus` now (imported on first use: numpy)."""
+    if name == "ScheduledLinks":
+        from fleet.linkbus import ScheduledLinks
 
-
-class ScheduledLinks:
-    """A `LinkBus` whose spec changes at given sim times, for `fleet.engine.simulate(links=...)`.
-
-    schedule: [(t, text), ...], each text a live update as `LinkBus.apply_update` takes it
-    ("2<->3: cut" replaces that link's spec; "*: delay 20ms" sets every link and clears overrides).
-    An update at time t takes effect before the first pose published at a sample time >= t (the same
-    "defined step" as a lockstep live change). Messages in flight keep their schedule.
-    """
-
-    def __init__(self, bus, schedule: list[tuple[float, str]]) -> None:
-        self.bus = bus
-        self.pending = sorted(schedule, key=lambda p: p[0])
-        self.applied: list[tuple[float, float, str]] = []
-        """(scheduled t, sample t it took effect, text)"""
-
-    def _advance(self, t: float) -> None:
-        while self.pending and self.pending[0][0] <= t + 1e-9:
-            ts, text = self.pending.pop(0)
-            self.bus.apply_update(text, t=t)
-            self.applied.append((ts, t, text))
-
-    def publish(self, *, src: int, t: float, **kw) -> None:
-        self._advance(t)
-        self.bus.publish(src=src, t=t, **kw)
-
-    def deliver(self, *, dst: int, t: float):
-        self._advance(t)
-        return self.bus.deliver(dst=dst, t=t)
-
-    def __getattr__(self, name: str):
-        return getattr(self.bus, name)
+        return ScheduledLinks
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 if __name__ == "__main__":

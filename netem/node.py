@@ -23,9 +23,9 @@ import time
 import numpy as np
 
 from fleet import keys, wire
-from fleet.cli import netem_from_args, run_spec_from_args
 from fleet.linkbus import LinkBus, merge_update
 from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
+from fleet.runspec import netem_from_args, run_spec_from_args
 from fleet.scenario import ScenarioError, link_schedule
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 from netem.spec import SpecError, format_link_spec

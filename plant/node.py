@@ -15,10 +15,10 @@ import time
 import numpy as np
 
 from fleet import keys, wire
-from fleet.cli import run_spec_from_args
-from fleet.engine import DIVERGENCE_LIMIT, check_divergence, measure, reference_all
+from fleet.closedloop import DIVERGENCE_LIMIT, check_divergence, measure, reference_all
 from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
 from fleet.reference import pack
+from fleet.runspec import run_spec_from_args
 from fleet.scenario import ScenarioError
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 from plant.integrate import rk4_hold, saturate
