@@ -13,6 +13,7 @@ theta* for Fossen's diagonal model without restoring term (M, D diagonal, C(nu) 
   pitch  m55 q' = -(m11-m33) u w - (m44-m66) p r - d55 q + tau5
   yaw    m66 r' = -(m22-m11) u v - (m55-m44) p q - d66 r + tau6
 The input-gain entries theta[4k+3] = 1/m_kk form Bbar = diag(theta_4, theta_8, ..., theta_24).
+theta* and GAIN_INDEX are defined in `fleet.regression` (shared with the plant), re-exported here.
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: indices of the input-gain entries (0-based) in theta
-GAIN_INDEX = np.array([3, 7, 11, 15, 19, 23])
+# theta* of a vessel and the input-gain indices are the plant's business too (plant.params): they live
+# in the neutral fleet.regression (the plant does not import agents), re-exported here
+from fleet.regression import GAIN_INDEX, theta_from_model  # noqa: F401
 
 
 @njit(cache=True, inline="always")
@@ -54,20 +56,3 @@ def regressor(nu: np.ndarray, tau: np.ndarray) -> np.ndarray:
     for k in range(6):
         psi[k, 4 * k : 4 * k + 4] = phi[k]
     return psi
-
-
-def theta_from_model(*, m_diag: np.ndarray, d_diag: np.ndarray) -> np.ndarray:
-    """theta* in R^24 from the diagonals of M (kg, kg m^2) and D (linear damping)."""
-    m11, m22, m33, m44, m55, m66 = (float(x) for x in m_diag)
-    d = np.asarray(d_diag, dtype=float)
-    th = np.array(
-        [
-            -m33 / m11, m22 / m11, -d[0] / m11, 1.0 / m11,
-            m33 / m22, -m11 / m22, -d[1] / m22, 1.0 / m22,
-            -m22 / m33, m11 / m33, -d[2] / m33, 1.0 / m33,
-            -(m33 - m22) / m44, -(m66 - m55) / m44, -d[3] / m44, 1.0 / m44,
-            -(m11 - m33) / m55, -(m44 - m66) / m55, -d[4] / m55, 1.0 / m55,
-            -(m22 - m11) / m66, -(m55 - m44) / m66, -d[5] / m66, 1.0 / m66,
-        ]
-    )
-    return th
