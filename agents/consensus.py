@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, eta_dot_tuple
+from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, eta_dot_tuple, rotation_zyx_entries
 
 
 @njit(cache=True, inline="always")
@@ -71,16 +71,7 @@ def virtual_control(
     if abs(cth) < SINGULARITY_COS:
         raise PitchSingularityError("J(eta) is not invertible at theta = +-90 deg")
     cpsi, spsi = np.cos(psi), np.sin(psi)
-    # R (rotation_zyx)
-    r00 = cpsi * cth
-    r01 = -spsi * cphi + cpsi * sth * sphi
-    r02 = spsi * sphi + cpsi * cphi * sth
-    r10 = spsi * cth
-    r11 = cpsi * cphi + sphi * sth * spsi
-    r12 = -cpsi * sphi + sth * spsi * cphi
-    r20 = -sth
-    r21 = cth * sphi
-    r22 = cth * cphi
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries(cphi, sphi, cth, sth, cpsi, spsi)  # R
     p, q, rr = nu_i[3], nu_i[4], nu_i[5]
     # Euler rates (T nu_2) for the derivative of T^{-1}
     tth = sth / cth

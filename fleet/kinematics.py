@@ -23,22 +23,39 @@ class PitchSingularityError(ValueError):
     """Raised when the Euler-angle Jacobian is evaluated at (or next to) theta = +-90 deg."""
 
 
+@njit(cache=True, inline="always")
+def rotation_zyx_entries(cphi: float, sphi: float, cth: float, sth: float, cpsi: float, spsi: float) -> tuple:
+    """R_zyx(phi, theta, psi) (Fossen eq. 2.18) as nine floats, row by row (r00, r01, ..., r22), from
+    the cosines and sines of the angles: no arrays, for the compiled hot loops.
+
+    The one written-out rotation matrix of the project: `rotation_zyx`, `eta_dot_tuple`,
+    `agents.consensus.virtual_control` and `plant.integrate._xdot_into` all take it from here
+    (inlined, so the compiled code and its results are those of the entries written in place).
+    """
+    return (
+        cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth,
+        spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi,
+        -sth, cth * sphi, cth * cphi,
+    )
+
+
 @njit(cache=True)
 def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
     """R in SO(3): rotation to the Earth frame from the body frame (Fossen eq. 2.18)."""
     cphi, sphi = np.cos(phi), np.sin(phi)
     cth, sth = np.cos(theta), np.sin(theta)
     cpsi, spsi = np.cos(psi), np.sin(psi)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries(cphi, sphi, cth, sth, cpsi, spsi)
     r = np.empty((3, 3))
-    r[0, 0] = cpsi * cth
-    r[0, 1] = -spsi * cphi + cpsi * sth * sphi
-    r[0, 2] = spsi * sphi + cpsi * cphi * sth
-    r[1, 0] = spsi * cth
-    r[1, 1] = cpsi * cphi + sphi * sth * spsi
-    r[1, 2] = -cpsi * sphi + sth * spsi * cphi
-    r[2, 0] = -sth
-    r[2, 1] = cth * sphi
-    r[2, 2] = cth * cphi
+    r[0, 0] = r00
+    r[0, 1] = r01
+    r[0, 2] = r02
+    r[1, 0] = r10
+    r[1, 1] = r11
+    r[1, 2] = r12
+    r[2, 0] = r20
+    r[2, 1] = r21
+    r[2, 2] = r22
     return r
 
 
@@ -116,9 +133,10 @@ def eta_dot_tuple(eta: np.ndarray, nu: np.ndarray) -> tuple:
     tth = sth / cth
     u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
     # rotation_zyx and euler_rate_matrix entry by entry, summed in the order of eta_dot's loops
-    x0 = 0.0 + cpsi * cth * u + (-spsi * cphi + cpsi * sth * sphi) * v + (spsi * sphi + cpsi * cphi * sth) * w
-    x1 = 0.0 + spsi * cth * u + (cpsi * cphi + sphi * sth * spsi) * v + (-cpsi * sphi + sth * spsi * cphi) * w
-    x2 = 0.0 + (-sth) * u + cth * sphi * v + cth * cphi * w
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries(cphi, sphi, cth, sth, cpsi, spsi)
+    x0 = 0.0 + r00 * u + r01 * v + r02 * w
+    x1 = 0.0 + r10 * u + r11 * v + r12 * w
+    x2 = 0.0 + r20 * u + r21 * v + r22 * w
     x3 = 0.0 + 1.0 * p + sphi * tth * q + cphi * tth * r
     x4 = 0.0 + 0.0 * p + cphi * q + (-sphi) * r
     x5 = 0.0 + 0.0 * p + sphi / cth * q + cphi / cth * r

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fleet.kinematics import SINGULARITY_COS, PitchSingularityError
+from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, rotation_zyx_entries
 from plant.dynamics import fleet_xdot, nu_dot
 
 
@@ -59,19 +59,11 @@ def _xdot_into(t, y, tau, m_diag, d_diag, restoring, dist, current, out):
     for i in range(y.shape[0]):
         phi, theta, psi = y[i, 3], y[i, 4], y[i, 5]
         u, v, w, p, q, r = y[i, 6], y[i, 7], y[i, 8], y[i, 9], y[i, 10], y[i, 11]
-        # eta_dot = J(eta) nu (fleet.kinematics.rotation_zyx, euler_rate_matrix, eta_dot)
+        # eta_dot = J(eta) nu (fleet.kinematics.rotation_zyx_entries, euler_rate_matrix, eta_dot)
         cphi, sphi = np.cos(phi), np.sin(phi)
         cth, sth = np.cos(theta), np.sin(theta)
         cpsi, spsi = np.cos(psi), np.sin(psi)
-        r00 = cpsi * cth
-        r01 = -spsi * cphi + cpsi * sth * sphi
-        r02 = spsi * sphi + cpsi * cphi * sth
-        r10 = spsi * cth
-        r11 = cpsi * cphi + sphi * sth * spsi
-        r12 = -cpsi * sphi + sth * spsi * cphi
-        r20 = -sth
-        r21 = cth * sphi
-        r22 = cth * cphi
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries(cphi, sphi, cth, sth, cpsi, spsi)
         cth2 = np.cos(theta)
         if abs(cth2) < SINGULARITY_COS:
             raise PitchSingularityError("Euler-angle Jacobian T(phi, theta) is singular at theta = +-90 deg")
