@@ -333,6 +333,13 @@ def test_scenario_link_overrides_are_kept_in_every_cell(tmp_path):
     assert rows["10%"]["dropped"] > 100
 
 
+#: the interrupted sweep: enough work that SIGINT lands mid-sweep on a fast machine too (a 6 s task
+#: takes 15 ms with the compiled engine: the old 8 x 6 s sweep was over before the signal; measured
+#: here 40 x 60 s tasks: 0.14 s each, about 3 s of sweep after its second row on a quiet machine)
+INTR_SEEDS, INTR_T_END = 10, "60"
+INTR_TASKS = 2 * 2 * INTR_SEEDS
+
+
 @pytest.mark.slow
 def test_ctrl_c_stops_the_sweep_and_a_rerun_completes_it(tmp_path):
     """SIGINT to a running `fleet sweep`: exit 130 with whole rows only; the same command finishes the rest."""
@@ -342,23 +349,31 @@ def test_ctrl_c_stops_the_sweep_and_a_rerun_completes_it(tmp_path):
     import time
 
     out = tmp_path / "intr"
-    argv = [sys.executable, "-m", "fleet.cli", "sweep", *_with_t_end(sweep_argv(out), "6")]
+    cmd = _with_seeds(_with_t_end(sweep_argv(out), INTR_T_END), INTR_SEEDS)
+    argv = [sys.executable, "-m", "fleet.cli", "sweep", *cmd]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     jl = out / sweep.RESULTS_JSONL
     deadline = time.monotonic() + 150  # a cold numba cache (someone edited the engine) compiles first
     while time.monotonic() < deadline and proc.poll() is None and (
             not jl.exists() or len(jl.read_bytes().splitlines()) < 2):
-        time.sleep(0.05)
+        time.sleep(0.01)
     assert proc.poll() is None, proc.communicate()[1]
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "interrupted" in err and "resume" in err, err
     done = rows_of(out)
-    assert 2 <= len(done) < N_TASKS and all(r["status"] == "ok" for r in done), (len(done), err)
-    assert sweep.main(_with_t_end(sweep_argv(out), "6")) == 0
+    assert 2 <= len(done) < INTR_TASKS and all(r["status"] == "ok" for r in done), (len(done), err)
+    assert sweep.main(cmd) == 0
     rows = rows_of(out)
-    assert len(rows) == N_TASKS and len({r["task"] for r in rows}) == N_TASKS
+    assert len(rows) == INTR_TASKS and len({r["task"] for r in rows}) == INTR_TASKS
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows if r["status"] != "ok"]
+
+
+def _with_seeds(argv: list[str], seeds: int) -> list[str]:
+    argv = list(argv)
+    argv[argv.index("--seeds") + 1] = str(seeds)
+    return argv
 
 
 def _with_t_end(argv: list[str], t_end: str) -> list[str]:
