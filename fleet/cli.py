@@ -38,8 +38,8 @@ def cmd_sim(argv: list[str]) -> int:
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="write the run as an MCAP recording (fleet report / fleet export / Foxglove read it)")
     args = p.parse_args(argv)
-    from fleet.engine import simulate
-    from fleet.metrics import metrics_of, write_trace
+    from fleet.metrics import write_trace
+    from fleet.runspec import run_engine
     from fleet.scenario import ScenarioError
 
     try:
@@ -48,13 +48,8 @@ def cmd_sim(argv: list[str]) -> int:
     except (ScenarioError, ValueError) as exc:
         print(f"fleet sim: {exc}", file=sys.stderr)
         return 2
-    links = engine_links(run, spec)
-    if any(ft.node for ft in run.scenario.file.faults):
-        print("fleet sim: the scenario's node faults ([[faults]] node = ...) are applied by fleet run only",
-              file=sys.stderr)
-    stale = engine_stale(run, links)
-    try:
-        res = simulate(run, links=links, stale=stale)
+    try:  # the same code path as fleet.api.simulate
+        res, m = run_engine(run, spec, note=lambda text: print(f"fleet sim: {text}", file=sys.stderr))
     except BaseException as exc:  # Ctrl-C: no partial metrics passed off as a result
         from fleet.sweep import _is_interrupt
 
@@ -62,7 +57,6 @@ def cmd_sim(argv: list[str]) -> int:
             print("fleet sim: interrupted (no metrics)", file=sys.stderr)
             return 130
         raise
-    m = metrics_of(res, run)
     if args.record:
         from fleet.recording import RecordingError, options_of, record_sim, run_meta
         from fleet.scenario import read_scenario_text

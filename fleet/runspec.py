@@ -11,6 +11,8 @@ The "one run" level (see docs/architecture.md): used by the applications (`fleet
 - `engine_links` / `engine_stale`: what the single-process engine gets as ``links`` and ``stale``
   (`fleet sim` and the in-process sweep alike);
 - `stale_from_run`: the scenario's [stale] table (after `--stale`) as a `StalePolicy`.
+- `run_engine`: `fleet sim`'s run in the engine (links, stale policy, simulate, metrics), shared by
+  `fleet sim` and the Python API (`fleet.api.simulate`).
 
 ``args`` is anything with the attributes `add_run_options` gives (an argparse Namespace).
 The heavy imports stay inside the functions: every node process imports this module at start.
@@ -44,13 +46,15 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
 
 
 def run_spec_from_args(args):
-    """Load the scenario and resolve the run options (raises ScenarioError with the field named)."""
-    from fleet.scenario import ScenarioError, configure, load_scenario
+    """Load the scenario (or take ``args.scenario`` as it is when it is a `Scenario` already) and resolve
+    the run options (raises ScenarioError with the field named)."""
+    from fleet.scenario import Scenario, ScenarioError, configure, load_scenario
 
     for name in ("t_end", "control_rate", "seed"):  # Python 3.11's argparse gives [] for `--seed=--`
         if isinstance(getattr(args, name, None), list):
             raise ScenarioError(f"--{name.replace('_', '-')}: expected a value, got '--'")
-    sc = load_scenario(args.scenario)
+    # args.scenario: a file (the command line) or a loaded `Scenario` (fleet.api.simulate)
+    sc = args.scenario if isinstance(args.scenario, Scenario) else load_scenario(args.scenario)
     if getattr(args, "stale", None) is not None:  # --stale overrides [stale] policy for every node alike
         import dataclasses
 
@@ -121,3 +125,25 @@ def engine_stale(run, links, *, policy: str | None = None):
     if links is not None or st.policy != "hold" or st.per_agent:  # (st: after --stale)
         return stale_from_run(run)
     return None
+
+
+#: what `run_engine` says about a scenario's node faults (the engine has no nodes to kill)
+NODE_FAULTS_NOTE = "the scenario's node faults ([[faults]] node = ...) are applied by fleet run only"
+
+
+def run_engine(run, spec, *, note=None):
+    """`fleet sim`'s run in the single-process engine, shared by `fleet sim` and `fleet.api.simulate`
+    (so the two cannot drift): the link model (`engine_links`), the stale policy (`engine_stale`),
+    `fleet.engine.simulate` and the metrics of `fleet sim --json` (`fleet.metrics.metrics_of`).
+
+    spec: the run's `NetemSpec` or None (`netem_from_args`). note(text) is called, before the run,
+    with NODE_FAULTS_NOTE when the scenario has node faults. Returns ``(SimResult, metrics dict)``."""
+    from fleet.engine import simulate
+    from fleet.metrics import metrics_of
+
+    links = engine_links(run, spec)
+    if note is not None and any(ft.node for ft in run.scenario.file.faults):
+        note(NODE_FAULTS_NOTE)
+    stale = engine_stale(run, links)
+    res = simulate(run, links=links, stale=stale)
+    return res, metrics_of(res, run)
