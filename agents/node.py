@@ -34,6 +34,10 @@ TIMING_WINDOW = 2000
 #: realtime: how long (in control periods) an agent waits for its neighbours' poses of the same sample
 FRESH_WAIT = 0.4
 
+#: at start: how long to wait for the plant's reply with the run's newest Formation, s (it answers in
+#: milliseconds; with no plant up yet, or no Formation, the query ends at once with no reply)
+FORMATION_FETCH_S = 5.0
+
 
 class DelayWindow:
     """Wall one-way delays (s) of one link, the newest TIMING_WINDOW of them, and how many in all."""
@@ -103,10 +107,23 @@ class AgentNode:
         return self.state_dec.dropped + self.rx_dec.dropped + self.form_dec.dropped
 
     # ---- formation -----------------------------------------------------------------------------
+    def _fetch_formation(self) -> None:
+        """At start: the run's newest Formation from the plant (``keys.formation`` queryable), so that
+        an agent started late (``--restart on-failure``) flies the live-edited shape, not the
+        scenario's. At a fleet's start the plant has none (or is not up yet): nothing changes."""
+        try:
+            for reply in self.s.get(keys.formation(run=self.rid), timeout=FORMATION_FETCH_S):
+                if reply.ok is not None:
+                    self._apply_formation(reply.ok.payload.to_bytes())
+        except Exception as exc:  # a query failing must not stop the agent: it flies the scenario's shape
+            print(f"fleet agent {self.me + 1}: could not fetch the run's formation ({exc})", file=sys.stderr)
+
     def _formation(self) -> None:
         payload = self.form_in.get(keys.formation(run=self.rid))
-        if payload is None:
-            return
+        if payload is not None:
+            self._apply_formation(payload)
+
+    def _apply_formation(self, payload: bytes) -> None:
         f = self.form_dec.decode(payload)
         if f is None or f.version <= self.formation_version:
             return
@@ -200,6 +217,7 @@ class AgentNode:
     def start(self) -> bool:
         self.warm_up()
         ok = wait_matching([self.tx_pub, self.tau_pub], timeout=self.args.start_timeout, stop=self.stop)
+        self._fetch_formation()
         self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="agent", ident=self.me + 1))
         return ok
 

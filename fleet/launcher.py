@@ -32,6 +32,10 @@ from fleet.scenario import ScenarioError
 from fleet.session import free_tcp_port
 
 GRACE_S = 3.0
+#: on a stop (SIGINT/SIGTERM of the launcher): how long to wait for the plant to write its result and
+#: exit, s; it normally takes well under a second, but a loaded machine (the suite's busy core) has
+#: taken more than GRACE_S, and the run then ended without its report
+PLANT_STOP_S = 20.0
 #: a realtime run kept its promise when it simulated at least this fraction of its wall time ...
 REALTIME_MIN_FACTOR = 0.95
 #: ... and missed at most this fraction of its states (a missed state is a period without control)
@@ -415,9 +419,10 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             if plant.proc.poll() is None:
                 plant.proc.send_signal(signal.SIGTERM)
                 try:
-                    plant.proc.wait(timeout=GRACE_S)
+                    plant.proc.wait(timeout=PLANT_STOP_S)
                 except subprocess.TimeoutExpired:
-                    pass
+                    print(f"fleet run: the plant did not stop within {PLANT_STOP_S:.0f} s of SIGTERM",
+                          file=sys.stderr)
         elif plant.proc.returncode != 0:
             print(f"fleet run: the plant exited with code {plant.proc.returncode}:\n{plant.tail()}", file=sys.stderr)
             return 1
@@ -436,24 +441,28 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             if stop_recorder(recorder.proc) != 0:
                 print(f"fleet run: the recorder failed; {args.record} may be partial:\n{recorder.tail()}",
                       file=sys.stderr)
-        if result.exists():
-            report = _report(run, result, mon, children, args.mode)
-            report["faults"] = faults_done
-            report["restarts"] = [{**r, "restarted_wall_s": round(r["restarted_wall_s"] - t_start, 3)}
-                                  for r in restarts.log]
-            if args.trace:
-                from fleet.metrics import write_trace
+        if not result.exists():
+            tail = plant.tail()
+            print(f"fleet run: the plant wrote no result (exit code {plant.proc.poll()}): no metrics, no report"
+                  + (f"; its log ends:\n{tail}" if tail else ""), file=sys.stderr)
+            return code if code else 1
+        report = _report(run, result, mon, children, args.mode)
+        report["faults"] = faults_done
+        report["restarts"] = [{**r, "restarted_wall_s": round(r["restarted_wall_s"] - t_start, 3)}
+                              for r in restarts.log]
+        if args.trace:
+            from fleet.metrics import write_trace
 
-                with np.load(result) as r:
-                    write_trace(args.trace, t=r["t"], eta=r["eta"], nu=r["nu"], tau=r["tau"])
-            summary = (f"{run.scenario.file.name}: {args.mode} {run.controller}/{run.case}: "
-                       f"{run_status(report, interrupted=stop.is_set())}, rms |e| {report['rms_consensus_error']}, "
-                       f"{report['sim_s']:.1f} s simulated in {report['wall_s']:.2f} s, {report['processes']} processes")
-            print(summary, file=sys.stderr if args.json else sys.stdout)
-            if args.json:
-                print(json.dumps(report))
-            if report.get("realtime_kept") is False and code == 0 and not args.allow_slip:
-                code = EXIT_SLIPPED
+            with np.load(result) as r:
+                write_trace(args.trace, t=r["t"], eta=r["eta"], nu=r["nu"], tau=r["tau"])
+        summary = (f"{run.scenario.file.name}: {args.mode} {run.controller}/{run.case}: "
+                   f"{run_status(report, interrupted=stop.is_set())}, rms |e| {report['rms_consensus_error']}, "
+                   f"{report['sim_s']:.1f} s simulated in {report['wall_s']:.2f} s, {report['processes']} processes")
+        print(summary, file=sys.stderr if args.json else sys.stdout)
+        if args.json:
+            print(json.dumps(report))
+        if report.get("realtime_kept") is False and code == 0 and not args.allow_slip:
+            code = EXIT_SLIPPED
         return code
     finally:
         if registry is not None:

@@ -85,9 +85,9 @@ class NetemNode:
             self._subscribe_states()
 
     def _members(self, k: int) -> set[int]:
-        """Lockstep: the agents (0-based) whose pose of step ``k`` to wait for: token alive, and never
-        lost, or announced by the plant as a member again from a step <= k (a rejoined agent gets no
-        state before that step, so it sends no pose)."""
+        """Lockstep: the agents (0-based) whose pose of step ``k`` to wait for: never lost and token
+        alive, or announced by the plant as a member again from a step <= k after its latest loss (a
+        rejoined agent gets no state before that step, so it sends no pose)."""
         for _, payload in self.members_in.drain():
             m = self.members_dec.decode(payload)
             if m is None:
@@ -100,10 +100,19 @@ class NetemNode:
             if role == "agent" and ident.isdigit() and 1 <= int(ident) <= self.n:
                 self.departure_count[int(ident) - 1] += 1
         out = set()
-        for a in (x - 1 for x in self.live.agents() if 1 <= x <= self.n):
+        alive = self.live.agents()
+        for a in range(self.n):
             lost = self.departure_count[a]
+            if lost == 0:
+                if a + 1 in alive:
+                    out.add(a)
+                continue
+            # once lost, the plant's announcement decides, not this node's view of the token: the plant
+            # may see a returning token first and send that agent this step's state, and a step closed
+            # without its pose would leave it waiting for a bundle that never comes (a deadlock); a new
+            # loss counts one departure more than any announcement so far
             count, step = self.announced.get(a, (-1, 0))
-            if lost == 0 or (count >= lost and step <= k):
+            if count >= lost and step <= k:
                 out.add(a)
         return out
 

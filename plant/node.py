@@ -9,7 +9,9 @@ It records the run (true eta, nu, tau, v_hat at every control instant) and write
 
 from __future__ import annotations
 
+import os
 import sys
+import threading
 import time
 
 import numpy as np
@@ -67,8 +69,30 @@ class PlantNode:
         self.tau_step = np.full(n, -1)
         self.late_taus = 0
         self.latest_vhat = np.full((n, 6), np.nan)
+        # the run's newest Formation (a live Delta edit), kept for an agent that starts late (a restart)
+        # and asks for it (``keys.formation`` queryable): it must not fly the scenario's shape
+        self.form_lock = threading.Lock()
+        self.form_dec = wire.Decoder(wire.Formation)
+        self.form_latest: tuple[int, bytes] | None = None  # (version, payload)
+        self.s.declare_subscriber(keys.formation(run=self.rid), self._on_formation)
+        self.form_queryable = self.s.declare_queryable(keys.formation(run=self.rid), self._on_formation_query)
 
     # ---- messages ---------------------------------------------------------------------------
+    def _on_formation(self, sample) -> None:
+        """(zenoh thread) Keep the newest Formation by version; a malformed one is dropped and counted."""
+        payload = sample.payload.to_bytes()
+        with self.form_lock:
+            f = self.form_dec.decode(payload)
+            if f is not None and (self.form_latest is None or f.version > self.form_latest[0]):
+                self.form_latest = (f.version, payload)
+
+    def _on_formation_query(self, query) -> None:
+        """(zenoh thread) Reply with the newest Formation, if the run has one (else no reply)."""
+        with self.form_lock:
+            latest = self.form_latest
+        if latest is not None:
+            query.reply(keys.formation(run=self.rid), latest[1])
+
     def _drain(self, timeout: float) -> None:
         item = self.ctrl_in.get(timeout=timeout)
         items = [item] if item is not None else []
@@ -275,17 +299,21 @@ class PlantNode:
         kk = min(k, cap)
         first = k - kk  # the oldest recorded step
         order = (np.arange(first, k) % cap) if cap else np.arange(0)
-        if self.args.result:
-            np.savez(
-                self.args.result, t=np.arange(first, k) * h, eta=rec["eta"][order], nu=rec["nu"][order],
-                tau=rec["tau"][order], v_hat=rec["v_hat"][order], eta_d=rec["eta_d"][order], diverged=diverged,
-                wall_s=wall, steps=k,
-                dead=np.array(sorted(i + 1 for i in self.dead), dtype=int),
-                departures=np.array(self.departures, dtype=float).reshape(-1, 3),
-                dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
-                overruns=self.overruns, late_taus=self.late_taus,
-            )
+        if self.args.result:  # written whole, then renamed: a reader never sees a partial file
+            tmp = f"{self.args.result}.part"
+            with open(tmp, "wb") as f:
+                np.savez(
+                    f, t=np.arange(first, k) * h, eta=rec["eta"][order], nu=rec["nu"][order],
+                    tau=rec["tau"][order], v_hat=rec["v_hat"][order], eta_d=rec["eta_d"][order],
+                    diverged=diverged, wall_s=wall, steps=k,
+                    dead=np.array(sorted(i + 1 for i in self.dead), dtype=int),
+                    departures=np.array(self.departures, dtype=float).reshape(-1, 3),
+                    dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
+                    overruns=self.overruns, late_taus=self.late_taus,
+                )
+            os.replace(tmp, self.args.result)
         return 0 if (k >= steps or diverged or forever) else (0 if self.stop else 1)
+
 
     def _collect_lockstep(self, k: int):
         n = self.n

@@ -20,6 +20,8 @@ import numpy as np
 import psutil
 import pytest
 
+from fleet import keys, wire
+
 from helpers_proc import (
     PAPER,
     START_S,
@@ -51,6 +53,9 @@ class Watch:
         self.sub_alive = session.liveliness().declare_subscriber(keys.all_liveliness(run=run_id), self._on_alive,
                                                                  history=True)
         self.sub_state = session.declare_subscriber(keys.all_vessels(run=run_id, leaf="state"), self._on_state)
+        self.tel_dec = wire.Decoder(wire.Telemetry)
+        self.formation_seen: dict[int, list[tuple[int, int]]] = {}  # vessel -> [(step, formation_version)]
+        self.sub_tel = session.declare_subscriber(keys.all_vessels(run=run_id, leaf="telemetry"), self._on_tel)
 
     def _on_alive(self, sample) -> None:
         kind = "put" if sample.kind == self.zenoh.SampleKind.PUT else "delete"
@@ -64,6 +69,18 @@ class Watch:
             m = self.dec.decode(payload)
             if m is not None:
                 self.state.setdefault(m.vessel, []).append((now, m.step))
+
+    def _on_tel(self, sample) -> None:
+        payload = sample.payload.to_bytes()
+        with self.lock:
+            m = self.tel_dec.decode(payload)
+            if m is not None:
+                self.formation_seen.setdefault(m.vessel, []).append((m.step, m.formation_version))
+
+    def formation_versions(self, vessel: int, *, after_step: int = -1) -> list[int]:
+        """The formation versions vessel's agent reported in its telemetry after ``after_step``."""
+        with self.lock:
+            return [v for k, v in self.formation_seen.get(vessel, []) if k > after_step]
 
     def deleted(self, key_suffix: str) -> float | None:
         with self.lock:
@@ -258,6 +275,19 @@ def test_frozen_agent_is_lost_then_rejoins_realtime(tmp_path):
     assert thrust.mean() > 0.5, f"vessel 2 has thrust in {100 * thrust.mean():.0f} % of the steps after its rejoin"
 
 
+def _scenario_formation(*, version: int):
+    """A Formation message that restates the paper scenario's own Delta_ij (shared reference)."""
+    from fleet import wire
+    from fleet.formation import undirected_edges
+    from fleet.scenario import load_scenario
+
+    sc = load_scenario(PAPER)
+    edges = tuple((i + 1, j + 1, tuple(float(x) for x in sc.delta[i, j]))
+                  for i, j in undirected_edges(adjacency=sc.adjacency))
+    assert sc.file.reference == "shared"
+    return wire.Formation(version=version, reference="shared", edges=edges)
+
+
 def _new_pid(fr, words: tuple[str, ...], old: int) -> int | None:
     try:
         p = fr.node(*words)
@@ -266,14 +296,14 @@ def _new_pid(fr, words: tuple[str, ...], old: int) -> int | None:
         return None
 
 
-# lockstep too passed here (|e| 17 -> 0.010, and 49 -> 1.35 under load) but failed once in a loaded
-# fresh-clone run for a reason not yet found: realtime only in the suite until it is (closing note)
-@pytest.mark.parametrize("mode", ["realtime"])
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
     """`--restart on-failure`: SIGKILL of agent 3 mid-run; the launcher starts it again (fresh
     estimator), it rejoins at the plant's next step (lockstep: announced to the netem node), its
     vessel is controlled again and the fleet's consensus error falls back (measured here, realtime:
-    |e| 58 after the rejoin, 6.6 ten seconds later)."""
+    |e| 58 after the rejoin, 6.6 ten seconds later). A Formation published live before the kill
+    (version 1; the scenario's own Delta, so the dynamics stay those of the scenario) is known to the
+    restarted agent from its first sample: it asks the plant for the run's newest one at start."""
     rate = 100
     args = [str(PAPER), "--mode", mode, "--control-rate", str(rate), "--forever", "--t-end", "120",
             "--restart", "on-failure", "--json", "--allow-slip", "--trace", str(tmp_path / "rt.npz")]
@@ -284,6 +314,9 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
         with zenoh_client(fr.endpoint) as s:
             w = Watch(s, fr.run_id)
             wait_until(lambda: w.newest_step(1) >= rate, timeout=run_deadline(1.0), what="sim time 1 s")
+            s.put(keys.formation(run=fr.run_id), wire.encode(_scenario_formation(version=1)))
+            wait_until(lambda: 1 in w.formation_versions(3), timeout=run_deadline(1.0),
+                       what="agent 3 to report formation version 1")
             victim = fr.node("agent", "--id", "3")
             old_pid = victim.pid
             victim.send_signal(signal.SIGKILL)
@@ -297,6 +330,7 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
             k_back = w.newest_step(1)
             wait_until(lambda: w.newest_step(1) >= k_back + 10 * rate, timeout=run_deadline(10.0),
                        what="10 simulated seconds after the rejoin")
+            versions_after = w.formation_versions(3, after_step=k_back)
         fr.proc.send_signal(signal.SIGINT)
         rc = fr.wait(timeout=60)
     assert rc == 130, fr.diagnostics()
@@ -306,6 +340,8 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
     dep = [d for d in rep["departures"] if d["agent"] == 3]
     assert len(dep) == 1 and dep[0]["rejoined_t"] is not None, rep["departures"]
     assert rep["dead_agents"] == []
+    # (before the fix: 0, the scenario's shape, until the next live edit)
+    assert versions_after and set(versions_after) == {1}, versions_after
     from test_emulator_realtime import true_error_norm
 
     tr = load_trace(tmp_path / "rt.npz")
