@@ -155,12 +155,12 @@ def _stop_all(children: list[Child]) -> None:
 class Monitor:
     """The launcher's own zenoh client: clock, link stats and telemetry for the status line."""
 
-    def __init__(self, endpoint: str, run: str, *, auth_file: str | None = None) -> None:
+    def __init__(self, endpoint: str, run: str, *, auth_file: str | None = None, tls_ca: str | None = None) -> None:
         from fleet import keys, wire
         from fleet.session import make_config, open_session
 
         self.wire = wire
-        self._cm = open_session(make_config(mode="client", connect=[endpoint], auth_file=auth_file))
+        self._cm = open_session(make_config(mode="client", connect=[endpoint], auth_file=auth_file, tls_ca=tls_ca))
         self.s = self._cm.__enter__()
         self.clock = wire.LatestInbox()
         self.stats = wire.LatestInbox()
@@ -236,6 +236,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--auth", default=None, metavar="FILE",
                    help="zenoh user:password authentication: the router accepts the file's lines, every node "
                         "(and the launcher) authenticates as its first; clients without it are refused")
+    p.add_argument("--tls-ca", default=None, metavar="FILE",
+                   help="TLS on every link (with --tls-cert, --tls-key): the router listens on tls/127.0.0.1 with "
+                        "that certificate and key, every node (and the launcher) verifies it against this CA")
+    p.add_argument("--tls-cert", default=None, metavar="FILE", help="the router's PEM certificate (with --tls-ca)")
+    p.add_argument("--tls-key", default=None, metavar="FILE", help="the router's PEM private key (with --tls-ca)")
     p.add_argument("--allow-slip", action="store_true",
                    help=f"realtime: exit 0 even when the run did not keep real time (it still says SLIPPED; "
                         f"otherwise exit {EXIT_SLIPPED})")
@@ -271,11 +276,22 @@ def main(argv: list[str] | None = None) -> int:
                 hosts.check_netns()
         elif args.print_only:
             raise HostsError("--print needs --hosts FILE")
-    except ValueError as exc:  # HostsError, a bad --auth file
+        tls = (args.tls_ca, args.tls_cert, args.tls_key)
+        if any(tls):
+            if not all(tls):
+                raise ValueError("--tls-ca, --tls-cert and --tls-key go together (the CA, and the router's "
+                                 "certificate and key signed by it)")
+            for flag, path in zip(("--tls-ca", "--tls-cert", "--tls-key"), tls):
+                if not Path(path).is_file():
+                    raise ValueError(f"{flag} {path}: no such file")
+            if args.hosts:
+                raise HostsError("--tls-* with --hosts: give each host's nodes a zenoh --config file with "
+                                 "transport/link/tls instead (README, Several machines)")
+    except ValueError as exc:  # HostsError, a bad --auth file, incomplete --tls-*
         print(f"fleet run: {exc}", file=sys.stderr)
         return 2
     port = args.port or (None if hosts else free_tcp_port())
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"{'tls' if args.tls_ca else 'tcp'}/127.0.0.1:{port}"
     py = [sys.executable, "-m", "fleet.cli"]
     common = [args.scenario, "--controller", args.controller, "--case", args.case, "--run", rid,
               "--time-mode", args.mode, "--telemetry-hz", str(args.telemetry_hz),
@@ -325,8 +341,12 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         endpoint, mon_endpoint = plan.router_endpoint, plan.monitor_endpoint
     else:
         auth = ["--auth", str(Path(args.auth).resolve())] if args.auth else []
-        routers = [("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid, *auth])]
-        conn = ["--connect", endpoint, *auth]
+        ca = ["--tls-ca", str(Path(args.tls_ca).resolve())] if args.tls_ca else []
+        cert = (["--tls-cert", str(Path(args.tls_cert).resolve()), "--tls-key", str(Path(args.tls_key).resolve())]
+                if args.tls_ca else [])
+        routers = [("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid, *auth,
+                               *cert])]
+        conn = ["--connect", endpoint, *auth, *ca]
         nodes = ([("netem", py + ["netem"] + common + conn)]
                  + [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
                  + [("plant", py + ["plant"] + common + conn + ["--result", str(result)])])
@@ -351,7 +371,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             if "router listening" not in line:
                 print(f"fleet run: the {name} did not start:\n{router.tail()}", file=sys.stderr)
                 return 1
-        mon = Monitor(mon_endpoint, rid, auth_file=args.auth)
+        mon = Monitor(mon_endpoint, rid, auth_file=args.auth, tls_ca=args.tls_ca)
         recorder = None
         if args.record:  # subscribed before any node starts, so it misses no step; in no barrier
             from fleet.record_node import recorder_argv, wait_recorder
@@ -360,6 +380,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                                      plant_result=str(result))
             if args.auth:
                 rec_argv += ["--auth", str(Path(args.auth).resolve())]
+            if args.tls_ca:
+                rec_argv += ["--tls-ca", str(Path(args.tls_ca).resolve())]
             recorder = Child("recorder", rec_argv, logdir)
             children.append(recorder)
             if not wait_recorder(mon.live, recorder.proc, timeout=args.start_timeout):
@@ -396,7 +418,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
 
                 registry = registered(run=rid, endpoint=mon_endpoint, mode=args.mode,
                                       scenario=str(Path(args.scenario).resolve()),
-                                      auth=str(Path(args.auth).resolve()) if args.auth else None)
+                                      auth=str(Path(args.auth).resolve()) if args.auth else None,
+                                      tls_ca=str(Path(args.tls_ca).resolve()) if args.tls_ca else None)
                 registry.__enter__()
             if not ready and time.monotonic() > deadline:
                 print(f"fleet run: nodes not live after {args.start_timeout:.0f} s: "

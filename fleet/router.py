@@ -75,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
             lease_ms=args.lease_ms,
             allow_nonlocal=args.allow_nonlocal,
             auth_file=args.auth,
+            tls_ca=args.tls_ca,
+            tls_cert=args.tls_cert,
+            tls_key=args.tls_key,
         )
     except (ValueError, TypeError) as e:
         print(f"fleet router: {e}", file=sys.stderr)

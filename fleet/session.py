@@ -144,6 +144,9 @@ def make_config(
     port: int | None = None,
     allow_nonlocal: bool = False,
     auth_file: str | None = None,
+    tls_ca: str | None = None,
+    tls_cert: str | None = None,
+    tls_key: str | None = None,
 ) -> zenoh.Config:
     """A zenoh.Config that is safe by default.
 
@@ -162,6 +165,12 @@ def make_config(
     - ``auth_file``: zenoh user/password authentication (:func:`read_credentials`): a router
       accepts only the ``user:password`` lines of the file (its dictionary); a client or peer
       authenticates as the file's first line.
+
+    - ``tls_ca``: a PEM CA certificate file: ``tls/`` endpoints verify the router's certificate
+      against it (zenoh ``transport/link/tls/root_ca_certificate``); ``tls_cert`` + ``tls_key`` (PEM
+      files, both or neither): this node's certificate and private key, for a router listening on a
+      ``tls/`` endpoint (``listen_certificate``/``listen_private_key``). TLS encrypts every link;
+      ``auth_file`` on top of it authenticates the clients.
 
     Multicast scouting and gossip are off unless a config file turns them on explicitly (which
     needs ``allow_nonlocal`` for multicast).
@@ -221,6 +230,17 @@ def make_config(
         if mode == "router":
             usrpwd["dictionary_file"] = str(Path(auth_file).resolve())
         _insert(config, "transport/auth/usrpwd", usrpwd)
+
+    if (tls_cert is None) != (tls_key is None):
+        raise ValueError("--tls-cert and --tls-key go together (a certificate and its private key)")
+    for flag, path in (("--tls-ca", tls_ca), ("--tls-cert", tls_cert), ("--tls-key", tls_key)):
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"{flag} {path}: no such file")
+    if tls_ca is not None:
+        _insert(config, "transport/link/tls/root_ca_certificate", str(Path(tls_ca).resolve()))
+    if tls_cert is not None:
+        _insert(config, "transport/link/tls/listen_certificate", str(Path(tls_cert).resolve()))
+        _insert(config, "transport/link/tls/listen_private_key", str(Path(tls_key).resolve()))
 
     # short lease, keep-alive matched, so a frozen node is noticed within ~1 s
     _insert(config, "transport/link/tx/lease", lease_ms)
@@ -300,6 +320,11 @@ def add_zenoh_args(
         "--auth", default=None, metavar="FILE",
         help="user:password authentication: a router accepts the file's lines, a client uses its first",
     )
+    g.add_argument("--tls-ca", default=None, metavar="FILE",
+                   help="PEM CA certificate: tls/ endpoints verify the router's certificate against it")
+    g.add_argument("--tls-cert", default=None, metavar="FILE",
+                   help="PEM certificate of this node (a router listening on a tls/ endpoint); with --tls-key")
+    g.add_argument("--tls-key", default=None, metavar="FILE", help="PEM private key of --tls-cert")
     g.add_argument(
         "--lease-ms", type=positive_int, default=DEFAULT_LEASE_MS,
         help=f"transport lease in ms (default {DEFAULT_LEASE_MS}: a frozen node is noticed in <1 s)",
@@ -328,6 +353,9 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
         lease_ms=getattr(args, "lease_ms", DEFAULT_LEASE_MS),
         allow_nonlocal=bool(getattr(args, "allow_nonlocal", False)),
         auth_file=getattr(args, "auth", None),
+        tls_ca=getattr(args, "tls_ca", None),
+        tls_cert=getattr(args, "tls_cert", None),
+        tls_key=getattr(args, "tls_key", None),
     )
 
 

@@ -1,0 +1,96 @@
+"""Opt-in TLS on every link (`fleet run --tls-ca CA --tls-cert CERT --tls-key KEY`, issue 10): the router
+listens on tls/127.0.0.1 with its certificate, every node verifies it against the CA; traffic on the
+wire is encrypted, a plain-tcp client or one without the CA cannot join, and the fleet itself runs as
+without (lockstep == engine, max abs difference 0.0). The certificates are made here with the
+openssl command line (Debian's ca-certificates depends on it): a throwaway CA and a router certificate
+for 127.0.0.1 signed by it."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from fleet.session import make_config
+
+
+def make_certs(d: Path) -> tuple[Path, Path, Path]:
+    """(ca.pem, router.pem, router.key) in ``d``: an EC P-256 CA and a router certificate for
+    IP 127.0.0.1 / localhost, valid for a day."""
+    if shutil.which("openssl") is None:
+        pytest.skip("no openssl command to make the test certificates")
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+
+    def run(*argv: str) -> None:
+        subprocess.run(["openssl", *argv], check=True, capture_output=True, cwd=d, timeout=60)
+
+    run("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", "1", "-subj", "/CN=fleet test CA")
+    run("req", *ec, "-keyout", "router.key", "-out", "router.csr", "-subj", "/CN=localhost")
+    (d / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
+    run("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+        "-out", "router.pem", "-days", "1", "-extfile", "ext.cnf")
+    return d / "ca.pem", d / "router.pem", d / "router.key"
+
+
+def test_tls_options_go_to_zenoh_and_are_checked(tmp_path):
+    ca, cert, key = (tmp_path / n for n in ("ca.pem", "r.pem", "r.key"))
+    for f in (ca, cert, key):
+        f.write_text("-----BEGIN CERTIFICATE-----\n")  # make_config checks presence, zenoh the content
+    r = make_config(mode="router", listen=["tls/127.0.0.1:7999"], tls_cert=str(cert), tls_key=str(key))
+    assert r.get_json("transport/link/tls/listen_certificate") == f'"{cert.resolve()}"'
+    assert r.get_json("transport/link/tls/listen_private_key") == f'"{key.resolve()}"'
+    c = make_config(mode="client", connect=["tls/127.0.0.1:7999"], tls_ca=str(ca))
+    assert c.get_json("transport/link/tls/root_ca_certificate") == f'"{ca.resolve()}"'
+    with pytest.raises(ValueError, match="go together"):
+        make_config(mode="router", listen=["tls/127.0.0.1:7999"], tls_cert=str(cert))
+    with pytest.raises(ValueError, match="--tls-ca .*no such file"):
+        make_config(mode="client", connect=["tls/127.0.0.1:7999"], tls_ca=str(tmp_path / "missing.pem"))
+    with pytest.raises(ValueError, match="non-loopback"):  # TLS does not lift the loopback rule
+        make_config(mode="client", connect=["tls/10.0.0.1:7999"], tls_ca=str(ca))
+
+
+def test_fleet_run_tls_options_are_checked(tmp_path, capsys):
+    from fleet.launcher import main
+
+    ca = tmp_path / "ca.pem"
+    ca.write_text("x")
+    assert main(["scenarios/paper.toml", "--tls-ca", str(ca)]) == 2
+    assert "go together" in capsys.readouterr().err
+    assert main(["scenarios/paper.toml", "--tls-ca", str(ca), "--tls-cert", str(ca),
+                 "--tls-key", str(tmp_path / "nokey.pem")]) == 2
+    assert "--tls-key" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_fleet_over_tls_equals_the_engine_and_refuses_plain_clients(tmp_path):
+    import zenoh
+
+    from helpers_proc import PAPER, fleet_run, fleet_sim, trace_diff
+
+    ca, cert, key = make_certs(tmp_path)
+    (tmp_path / "other").mkdir()
+    other_ca, _, _ = make_certs(tmp_path / "other")
+    common = ["--t-end", "1", "--control-rate", "100", "--seed", "4"]
+    fleet_sim([PAPER, *common, "--trace", tmp_path / "sim.npz"], timeout=300)
+    with fleet_run([str(PAPER), *common, "--tls-ca", str(ca), "--tls-cert", str(cert), "--tls-key", str(key),
+                    "--trace", str(tmp_path / "run.npz"), "--pace", "0.5"], tmp_path, tag="tls") as fr:
+        fr.wait_ready()
+        assert f"router=tls/127.0.0.1:{fr.port}" in fr.stdout()
+        tls_ep = f"tls/127.0.0.1:{fr.port}"
+        refused = {}
+        for name, ep, f in (("plain tcp", fr.endpoint, None), ("tls, another CA", tls_ep, str(other_ca))):
+            try:
+                zenoh.open(make_config(mode="client", connect=[ep], tls_ca=f)).close()
+                refused[name] = False
+            except Exception as exc:  # noqa: BLE001 - zenoh.ZError: no transport could be opened
+                refused[name] = "Unable to connect" in str(exc)
+        ok = zenoh.open(make_config(mode="client", connect=[tls_ep], tls_ca=str(ca)))
+        ok.close()
+        rc = fr.wait()
+    assert refused == {"plain tcp": True, "tls, another CA": True}, refused
+    assert rc == 0, fr.diagnostics()
+    diff = trace_diff(tmp_path / "run.npz", tmp_path / "sim.npz")
+    assert max(diff.values()) == 0.0, diff
