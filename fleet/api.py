@@ -62,6 +62,7 @@ class SimulationResult:
 OPTIONS = {
     "controller": "--controller", "case": "--case", "reference": "--reference", "t_end": "--t-end",
     "control_rate": "--control-rate", "seed": "--seed", "netem": "--netem", "stale": "--stale",
+    "input_delay": "--input-delay",
 }
 
 
@@ -104,6 +105,7 @@ def simulate(
     seed: int | None = None,
     netem: str | None = None,
     stale: Literal["hold", "predict", "drop"] | None = None,
+    input_delay: int | None = None,
 ) -> SimulationResult:
     """Run a scenario in the single-process engine, as `fleet sim` does; keyword arguments only.
 
@@ -123,6 +125,9 @@ def simulate(
         in %, rates as in tc (1mbit); the words are listed in `netem.spec`.
     stale: what an agent does with a neighbour pose older than the [stale] timeout, "hold",
         "predict" or "drop", for every agent; None = the scenario's [stale] policy (``--stale``).
+    input_delay: the control loop's own delay, in control samples (an integer >= 0): the tau
+        computed at t_k acts on the plant from t_{k+d}; None = the scenario's ``rates.input_delay``
+        (``--input-delay``).
 
     Returns a `SimulationResult` (t, eta, nu, tau, metrics, the engine's result, the run).
     Raises `fleet.scenario.ScenarioError` for a bad option, the message starting with its name
@@ -141,7 +146,8 @@ def simulate(
     else:
         raise ScenarioError(f"scenario: expected a file path or a Scenario, got {scenario!r}")
     given = {"controller": controller, "case": case, "reference": reference, "t_end": t_end,
-             "control_rate": control_rate, "seed": seed, "netem": netem, "stale": stale}
+             "control_rate": control_rate, "seed": seed, "netem": netem, "stale": stale,
+             "input_delay": input_delay}
     for name, value in given.items():
         setattr(args, name, _checked(parser, name, value))
     try:

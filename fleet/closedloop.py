@@ -49,3 +49,22 @@ def check_divergence(x: np.ndarray, tau: np.ndarray, ref: np.ndarray, limit: flo
         if de > limit * limit or dv > limit * limit:
             return True
     return False
+
+
+class InputDelay:
+    """The control loop's own delay (``RunSpec.input_delay``, d control samples): the tau computed at
+    sample k acts on the plant over [t_{k+d}, t_{k+d+1}); before sample d nothing acts (zero thrust).
+    d = 0 returns every tau unchanged. The engine's compiled loop does the same with its own ring
+    (`fleet.engine._run_loop`), and the plant node uses this class: lockstep equals the engine."""
+
+    def __init__(self, *, n: int, samples: int) -> None:
+        self.samples = int(samples)
+        self._ring = np.zeros((self.samples + 1, n, 6)) if self.samples > 0 else None
+
+    def push(self, *, k: int, tau: np.ndarray) -> np.ndarray:
+        """tau (N x 6, N) computed at sample k -> the tau acting at sample k (a new array if d > 0)."""
+        if self._ring is None:
+            return tau
+        ring = self._ring.shape[0]
+        self._ring[k % ring] = tau
+        return self._ring[(k + 1) % ring].copy() if k + 1 >= ring else np.zeros_like(tau)

@@ -26,7 +26,7 @@ from numba import njit
 
 from agents.controllers import agent_step, controller_step
 from agents.neighbours import NeighbourTable, StalePolicy
-from fleet.closedloop import DIVERGENCE_LIMIT, check_divergence, measure, reference_all  # noqa: F401  (re-exported)
+from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all  # noqa: F401  (re-exported)
 from fleet.kinematics import eta_dot
 from fleet.linkplan import compile_links
 from fleet.reference import pack
@@ -114,14 +114,17 @@ def _neighbour_view(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, kind, 
 def _run_loop(
     k0, k1, h, substeps, x, state, gains, noise, traj, offsets, b, m_diag, d_diag, restoring, tau_max, dist,
     current, ptr, idx, wts, link, dlt, newest, mhist, kinds, timeouts, rec_eta, rec_nu, rec_tau, rec_e, rec_z,
-    rec_vhat, rec_vartheta, rec_theta, rec_etad, record_theta,
+    rec_vhat, rec_vartheta, rec_theta, rec_etad, record_theta, tau_ring,
 ):
     """Samples k0..k1-1 of the closed loop, compiled; returns (k of divergence or -1, x, state).
 
     Neighbours as lists (ptr/idx/wts/link/dlt: CSR over a_ij != 0, increasing j, the same order and
-    skips as `consensus_error` over full rows); mhist (steps or 1, N, 12) the measurements sent."""
+    skips as `consensus_error` over full rows); mhist (steps or 1, N, 12) the measurements sent.
+    tau_ring (d + 1, N, 6), zeros at the start: the input delay d; the tau computed at sample k acts
+    at sample k + d (rec_tau holds the tau acting on the plant)."""
     n = x.shape[0]
     hist = mhist.shape[0] > 1
+    ring = tau_ring.shape[0]
     for k in range(k0, k1):
         t = k * h
         meas = measure(x, noise[k - k0])
@@ -136,6 +139,9 @@ def _run_loop(
             tau[i] = tau_i
             rec_e[k, i] = d_i[0:6]
             rec_z[k, i] = d_i[6:12]
+        if ring > 1:  # input delay: act with the tau of sample k - d (zero before the first)
+            tau_ring[k % ring] = tau
+            tau = tau_ring[(k + 1) % ring].copy() if k + 1 >= ring else np.zeros((n, 6))
         rec_eta[k] = x[:, :6]
         rec_nu[k] = x[:, 6:]
         rec_tau[k] = tau
@@ -215,6 +221,7 @@ def simulate(
         timeouts = np.array([float(policy.for_agent(i).timeout) for i in range(n)])
         newest = plan.newest if plan is not None else np.full((0, 1), -1, np.int64)
         mhist = np.empty((steps if plan is not None else 1, n, 12))
+        tau_ring = np.zeros((run.input_delay + 1, n, 6))
         k0 = 0
         while k0 < steps:
             k1 = min(steps, k0 + CHUNK)
@@ -227,7 +234,7 @@ def simulate(
                 p.m_diag, p.d_diag, p.restoring, p.tau_max, run.dist, run.current,
                 ptr, idx, wts, code, dlt, newest, mhist, kinds, timeouts,
                 rec["eta"], rec["nu"], rec["tau"], rec["e"], rec["z"], rec["v_hat"], rec["vartheta"],
-                rec["theta"], rec["eta_d"], record_theta,
+                rec["theta"], rec["eta_d"], record_theta, tau_ring,
             )
             if progress is not None:
                 progress(k1 if stop < 0 else stop + 1, steps)
@@ -258,6 +265,7 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
     policy = stale if stale is not None else StalePolicy.latest(n=n)
     tables = [NeighbourTable(n=n, me=i) for i in range(n)]
     nbrs = [np.nonzero(sc.adjacency[i] > 0)[0] for i in range(n)]
+    delayed = InputDelay(n=n, samples=run.input_delay)
     for k in range(steps):
         t = k * h
         noise = draw_fleet(noises)[0]
@@ -284,6 +292,7 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
         state, tau, diag = controller_step(
             state, run.gains, meas[:, :6].copy(), meas[:, 6:].copy(), known_eta, known_nu, w, sc.delta, b, ref, h
         )
+        tau = delayed.push(k=k, tau=tau)
         rec["eta"][k] = x[:, :6]
         rec["nu"][k] = x[:, 6:]
         rec["tau"][k] = tau

@@ -297,7 +297,8 @@ def main(argv: list[str] | None = None) -> int:
               "--time-mode", args.mode, "--telemetry-hz", str(args.telemetry_hz),
               "--start-timeout", str(args.start_timeout)]
     for flag, val in (("--reference", args.reference), ("--t-end", args.t_end), ("--control-rate", args.control_rate),
-                      ("--seed", args.seed), ("--netem", args.netem), ("--stale", args.stale)):
+                      ("--seed", args.seed), ("--netem", args.netem), ("--stale", args.stale),
+                      ("--input-delay", args.input_delay)):
         if val is not None:
             common += [flag, str(val)]
     if args.mode == "lockstep":  # see LOCKSTEP_LEASE_MS

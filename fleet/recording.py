@@ -396,7 +396,8 @@ def run_meta(*, source: str, scenario_path: str | None, scenario_text: str | Non
 def options_of(run: Any, *, netem: str | None, mode: str) -> dict:
     """The resolved options of a RunSpec (what `fleet report` needs to rebuild it with `configure`)."""
     return {"controller": run.controller, "case": run.case, "reference": run.reference, "t_end": run.t_end,
-            "control_hz": run.control_hz, "seed": run.seed, "netem": netem, "mode": mode}
+            "control_hz": run.control_hz, "seed": run.seed, "netem": netem, "mode": mode,
+            "input_delay": run.input_delay}
 
 
 def record_sim(path: str | Path, *, res: Any, run: Any, meta: dict[str, str], visual_hz: float = VISUAL_HZ) -> dict:

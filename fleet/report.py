@@ -64,7 +64,8 @@ def run_of(rec: Recording) -> Any:
 
             sc = scale_spacing(sc, factor=float(opts["spacing"]))
         return configure(sc, controller=opts["controller"], case=opts["case"], reference=opts["reference"],
-                         t_end=opts["t_end"], control_hz=opts["control_hz"], seed=opts["seed"])
+                         t_end=opts["t_end"], control_hz=opts["control_hz"], seed=opts["seed"],
+                         input_delay=opts.get("input_delay"))  # (absent in older recordings: 0)
     except (ScenarioError, ValueError, KeyError, TypeError) as exc:
         raise RecordingError(f"{rec.path}: its recorded scenario/options are unusable: {exc}") from None
 

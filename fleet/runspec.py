@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import argparse
 
-from fleet.options import positive_seconds, rate_hz, seed_value
+from fleet.options import nonneg_int, positive_seconds, rate_hz, seed_value
 
 
 def add_run_options(p: argparse.ArgumentParser) -> None:
@@ -35,6 +35,9 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control-rate", type=rate_hz, default=None,
                    help="control rate, Hz, a divisor of the scenario's plant rate (default: the scenario's)")
     p.add_argument("--seed", type=seed_value, default=None, help="0..2**63-1 (default: the scenario's)")
+    p.add_argument("--input-delay", type=nonneg_int, default=None, metavar="SAMPLES",
+                   help="control samples between a measurement and the tau it makes acting on the plant "
+                        "(the control loop's own delay; default: the scenario's rates.input_delay, 0)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")
     p.add_argument("--trace", default=None, metavar="FILE.npz", help="write t, eta, nu, tau at the control instants")
     p.add_argument("--netem", default=None, metavar="SPEC",
@@ -50,7 +53,7 @@ def run_spec_from_args(args):
     the run options (raises ScenarioError with the field named)."""
     from fleet.scenario import Scenario, ScenarioError, configure, load_scenario
 
-    for name in ("t_end", "control_rate", "seed"):  # Python 3.11's argparse gives [] for `--seed=--`
+    for name in ("t_end", "control_rate", "seed", "input_delay"):  # Python 3.11's argparse gives [] for `--seed=--`
         if isinstance(getattr(args, name, None), list):
             raise ScenarioError(f"--{name.replace('_', '-')}: expected a value, got '--'")
     # args.scenario: a file (the command line) or a loaded `Scenario` (fleet.api.simulate)
@@ -64,7 +67,7 @@ def run_spec_from_args(args):
             sc.file, stale=msgspec.structs.replace(sc.file.stale, policy=args.stale)))
     return configure(
         sc, controller=args.controller, case=args.case, reference=args.reference, t_end=args.t_end,
-        control_hz=args.control_rate, seed=args.seed,
+        control_hz=args.control_rate, seed=args.seed, input_delay=getattr(args, "input_delay", None),
     )
 
 

@@ -38,6 +38,8 @@ MAX_FILE_BYTES = 1 << 20
 MAX_VESSELS = 1000
 #: every number in a scenario file must be finite with |x| <= this (tau_max may also be +inf: no limit)
 MAX_ABS = 1e12
+#: most control samples of input delay (rates.input_delay, --input-delay)
+MAX_INPUT_DELAY = 10000
 #: most plant RK4 steps per control sample (plant_hz / control_hz)
 MAX_SUBSTEPS = 1e6
 #: L + B counts as singular when its smallest eigenvalue is below this times its largest
@@ -194,6 +196,9 @@ def _paper_gains() -> dict[str, ControllerTable]:
 class RatesTable(_S, kw_only=True):
     plant_hz: float = 1000.0
     control_hz: float = 1000.0
+    input_delay: int = 0
+    """control samples between a measurement and the tau it makes acting on the plant (0: tau_k acts
+    over [t_k, t_k+1), as the paper); d > 0: tau computed at t_k acts over [t_k+d, t_k+d+1), zero before"""
 
 
 class DisturbanceTable(_S, kw_only=True):
@@ -379,6 +384,9 @@ def parse_scenario(text: str, *, source: str = "<scenario>") -> Scenario:
         val = getattr(f.rates, name)
         if not 0 < val <= RATE_MAX_HZ:
             raise _err(src, f"rates.{name}", f"must be > 0 and <= {RATE_MAX_HZ:g} Hz, got {val:g}")
+    if not 0 <= f.rates.input_delay <= MAX_INPUT_DELAY:
+        raise _err(src, "rates.input_delay", f"must be an integer in 0..{MAX_INPUT_DELAY} control samples, "
+                   f"got {f.rates.input_delay}")
     ratio = f.rates.plant_hz / f.rates.control_hz
     if not ratio <= MAX_SUBSTEPS:
         raise _err(src, "rates", f"at most {MAX_SUBSTEPS:g} plant steps per control sample, got "
@@ -657,6 +665,8 @@ class RunSpec:
     """(N x 6) per-vessel reference offset h_i (zeros for 'shared')."""
     theta_star: np.ndarray
     """(N x 24) true regression parameters (for metrics only, never given to an agent)."""
+    input_delay: int = 0
+    """control samples between a measurement and the tau it makes acting on the plant (rates.input_delay)."""
 
     @property
     def n(self) -> int:
@@ -694,8 +704,9 @@ def configure(
     t_end: float | None = None,
     control_hz: float | None = None,
     seed: int | None = None,
+    input_delay: int | None = None,
 ) -> RunSpec:
-    """Resolve a run of scenario `sc` (None keeps the scenario's own value)."""
+    """Resolve a run of scenario `sc` (None keeps the scenario's own value; input_delay in control samples)."""
     src = sc.source
     if controller not in CONTROLLERS:
         raise ScenarioError(f"--controller: must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
@@ -735,6 +746,11 @@ def configure(
             "--control-rate, or raise the limit with FLEET_MAX_RECORD_GIB)")
     if seed is not None and (isinstance(seed, bool) or not 0 <= int(seed) <= SEED_MAX):
         raise ScenarioError(f"--seed: must be an integer in 0..2**63-1, got {seed!r}")
+    if input_delay is not None and (isinstance(input_delay, bool) or not isinstance(input_delay, (int, np.integer))
+                                    or not 0 <= int(input_delay) <= MAX_INPUT_DELAY):
+        raise ScenarioError(f"--input-delay: must be an integer in 0..{MAX_INPUT_DELAY} control samples, "
+                            f"got {input_delay!r}")
+    delay = sc.file.rates.input_delay if input_delay is None else int(input_delay)
     c = sc.file.controller[controller]
     e = sc.file.estimator
     gains = np.array([pack_gains(
@@ -777,5 +793,5 @@ def configure(
         seed=sc.file.seed if seed is None else int(seed),
         gains=gains, state0=np.repeat(initial_state(theta0=theta0)[None], n, axis=0),
         plant=FleetPlantArrays.from_params(list(sc.vessels)), dist=dist, current=current, sigma=sigma,
-        offsets=offsets, theta_star=np.array([v.theta_star for v in sc.vessels]),
+        offsets=offsets, theta_star=np.array([v.theta_star for v in sc.vessels]), input_delay=delay,
     )

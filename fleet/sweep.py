@@ -21,6 +21,9 @@ written without one; several --grid options form the cartesian product):
                         centred slot offsets), so the fleet starts that much wider with the same initial
                         errors, and is asked to stay so (with acoustic links: that much farther apart).
                         In-process engine only.
+  input_delay=0,1,2  -> the control loop's own delay, in control samples (`--input-delay`): the tau
+                        computed at t_k acts from t_{k+d}; both engines. A controller's delay margin
+                        is the largest d whose row has not diverged.
 
 `--netem WORDS` adds fixed words to every cell ("distribution normal"). A cell's words become the
 default of every link (replacing a scenario [netem] default); the scenario's per-link overrides are
@@ -114,7 +117,7 @@ class Axis:
 
 
 NETEM_AXES = ("delay", "jitter", "loss", "duplicate", "reorder", "rate")
-OTHER_AXES = ("stale", "spacing")
+OTHER_AXES = ("stale", "spacing", "input_delay")
 AXIS_NAMES = NETEM_AXES + OTHER_AXES
 _VALUE_RE = re.compile(r"^\s*([-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)\s*([A-Za-z%]*)\s*$")
 
@@ -141,6 +144,14 @@ def parse_grid(text: str) -> Axis:
             if v not in POLICIES:
                 raise SweepError(f"--grid {text!r}: stale policy must be one of {', '.join(POLICIES)}, got {v!r}")
         values = raw
+    elif name == "input_delay":
+        from fleet.scenario import MAX_INPUT_DELAY
+
+        for v in raw:
+            if not (v.isdigit() and int(v) <= MAX_INPUT_DELAY):
+                raise SweepError(f"--grid {text!r}: input_delay is a whole number of control samples in "
+                                 f"0..{MAX_INPUT_DELAY}, got {v!r}")
+        values = [str(int(v)) for v in raw]
     elif name == "spacing":
         values = []
         for v in raw:
@@ -282,8 +293,10 @@ def _load_run(task: dict):
     sc = parse_scenario(task["scenario_text"], source=task["scenario_source"])
     if task.get("spacing") is not None:
         sc = scale_spacing(sc, factor=float(task["spacing"]))
+    delay = task.get("input_delay")
     return configure(sc, controller=task["controller"], case=task["case"], reference=task["reference"],
-                     t_end=task["t_end"], control_hz=task["control_rate"], seed=task["seed"])
+                     t_end=task["t_end"], control_hz=task["control_rate"], seed=task["seed"],
+                     input_delay=None if delay is None else int(delay))
 
 
 def run_inprocess(task: dict) -> dict:
@@ -369,6 +382,8 @@ def lockstep_argv(task: dict, scenario_path: str, run_id: str) -> list[str]:
             argv += [flag, repr(task[key]) if isinstance(task[key], float) else str(task[key])]
     if task["netem"]:
         argv += ["--netem", task["netem"]]
+    if task.get("input_delay") is not None:
+        argv += ["--input-delay", str(task["input_delay"])]
     if task.get("record"):
         Path(task["record"]).parent.mkdir(parents=True, exist_ok=True)
         argv += ["--record", task["record"]]
@@ -945,7 +960,8 @@ def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
                 tasks.append({
                     "id": task_id(cell=cell, controller=c, seed=seed), "scenario_text": text,
                     "scenario_source": str(path.resolve()), "cell": dict(cell), "netem": words,
-                    "stale": cell.get("stale"), "spacing": cell.get("spacing"), "controller": c, "seed": seed, "case": cfg.case,
+                    "stale": cell.get("stale"), "spacing": cell.get("spacing"), "input_delay": cell.get("input_delay"),
+                    "controller": c, "seed": seed, "case": cfg.case,
                     "reference": cfg.reference, "t_end": cfg.t_end, "control_rate": cfg.control_rate,
                     "engine": cfg.engine, "timeout": cfg.timeout,
                     "record": str(recording_path(out=cfg.out, task=task_id(cell=cell, controller=c, seed=seed)))

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from fleet import keys, wire
-from fleet.closedloop import DIVERGENCE_LIMIT, check_divergence, measure, reference_all
+from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all
 from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
 from fleet.reference import pack
 from fleet.runspec import run_spec_from_args
@@ -69,6 +69,7 @@ class PlantNode:
         self.tau_step = np.full(n, -1)
         self.late_taus = 0
         self.latest_vhat = np.full((n, 6), np.nan)
+        self.input_delay = InputDelay(n=n, samples=run.input_delay)
         # the run's newest Formation (a live Delta edit), kept for an agent that starts late (a restart)
         # and asks for it (``keys.formation`` queryable): it must not fly the scenario's shape
         self.form_lock = threading.Lock()
@@ -280,6 +281,7 @@ class PlantNode:
                 vhat = self.latest_vhat.copy()
             for i in self.dead:
                 tau[i] = 0.0
+            tau = self.input_delay.push(k=k, tau=tau)  # --input-delay d: the tau of sample k - d acts
             ref = reference_all(self.traj, run.offsets, t)
             r = k % cap
             rec["eta"][r] = self.x[:, :6]
