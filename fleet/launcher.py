@@ -131,6 +131,30 @@ def _apply_node_fault(ft, children: list[Child], restarts: Restarts, *, t_sim: f
     return done
 
 
+def _tls_config(args) -> dict:
+    """A client's TLS settings for this run (`make_config` keywords; paths resolved): the CA, and with
+    --tls-mutual the fleet's certificate and key, presented by every client."""
+    if not args.tls_ca:
+        return {}
+    out = {"tls_ca": str(Path(args.tls_ca).resolve())}
+    if args.tls_mutual:
+        out.update(tls_cert=str(Path(args.tls_cert).resolve()), tls_key=str(Path(args.tls_key).resolve()),
+                   tls_mutual=True)
+    return out
+
+
+def _tls_argv(args, *, router: bool) -> list[str]:
+    """The TLS flags of the run's router (its certificate and key; the CA too with --tls-mutual) or of
+    a client node (`_tls_config` as flags)."""
+    if not args.tls_ca:
+        return []
+    cert = ["--tls-cert", str(Path(args.tls_cert).resolve()), "--tls-key", str(Path(args.tls_key).resolve())]
+    ca = ["--tls-ca", str(Path(args.tls_ca).resolve())]
+    if router:
+        return cert + (ca + ["--tls-mutual"] if args.tls_mutual else [])
+    return ca + (cert + ["--tls-mutual"] if args.tls_mutual else [])
+
+
 def _stop_all(children: list[Child]) -> None:
     for c in children:
         if c.proc.poll() is None:
@@ -155,12 +179,12 @@ def _stop_all(children: list[Child]) -> None:
 class Monitor:
     """The launcher's own zenoh client: clock, link stats and telemetry for the status line."""
 
-    def __init__(self, endpoint: str, run: str, *, auth_file: str | None = None, tls_ca: str | None = None) -> None:
+    def __init__(self, endpoint: str, run: str, *, auth_file: str | None = None, tls: dict | None = None) -> None:
         from fleet import keys, wire
         from fleet.session import make_config, open_session
 
         self.wire = wire
-        self._cm = open_session(make_config(mode="client", connect=[endpoint], auth_file=auth_file, tls_ca=tls_ca))
+        self._cm = open_session(make_config(mode="client", connect=[endpoint], auth_file=auth_file, **(tls or {})))
         self.s = self._cm.__enter__()
         self.clock = wire.LatestInbox()
         self.stats = wire.LatestInbox()
@@ -241,6 +265,9 @@ def main(argv: list[str] | None = None) -> int:
                         "that certificate and key, every node (and the launcher) verifies it against this CA")
     p.add_argument("--tls-cert", default=None, metavar="FILE", help="the router's PEM certificate (with --tls-ca)")
     p.add_argument("--tls-key", default=None, metavar="FILE", help="the router's PEM private key (with --tls-ca)")
+    p.add_argument("--tls-mutual", action="store_true",
+                   help="mutual TLS: every node (and the launcher) also presents --tls-cert, and the router accepts "
+                        "only clients whose certificate the CA signed")
     p.add_argument("--allow-slip", action="store_true",
                    help=f"realtime: exit 0 even when the run did not keep real time (it still says SLIPPED; "
                         f"otherwise exit {EXIT_SLIPPED})")
@@ -277,6 +304,8 @@ def main(argv: list[str] | None = None) -> int:
         elif args.print_only:
             raise HostsError("--print needs --hosts FILE")
         tls = (args.tls_ca, args.tls_cert, args.tls_key)
+        if args.tls_mutual and not all(tls):
+            raise ValueError("--tls-mutual needs --tls-ca, --tls-cert and --tls-key")
         if any(tls):
             if not all(tls):
                 raise ValueError("--tls-ca, --tls-cert and --tls-key go together (the CA, and the router's "
@@ -342,12 +371,9 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         endpoint, mon_endpoint = plan.router_endpoint, plan.monitor_endpoint
     else:
         auth = ["--auth", str(Path(args.auth).resolve())] if args.auth else []
-        ca = ["--tls-ca", str(Path(args.tls_ca).resolve())] if args.tls_ca else []
-        cert = (["--tls-cert", str(Path(args.tls_cert).resolve()), "--tls-key", str(Path(args.tls_key).resolve())]
-                if args.tls_ca else [])
         routers = [("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid, *auth,
-                               *cert])]
-        conn = ["--connect", endpoint, *auth, *ca]
+                               *_tls_argv(args, router=True)])]
+        conn = ["--connect", endpoint, *auth, *_tls_argv(args, router=False)]
         nodes = ([("netem", py + ["netem"] + common + conn)]
                  + [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
                  + [("plant", py + ["plant"] + common + conn + ["--result", str(result)])])
@@ -372,7 +398,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             if "router listening" not in line:
                 print(f"fleet run: the {name} did not start:\n{router.tail()}", file=sys.stderr)
                 return 1
-        mon = Monitor(mon_endpoint, rid, auth_file=args.auth, tls_ca=args.tls_ca)
+        mon = Monitor(mon_endpoint, rid, auth_file=args.auth, tls=_tls_config(args))
         recorder = None
         if args.record:  # subscribed before any node starts, so it misses no step; in no barrier
             from fleet.record_node import recorder_argv, wait_recorder
@@ -381,8 +407,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                                      plant_result=str(result))
             if args.auth:
                 rec_argv += ["--auth", str(Path(args.auth).resolve())]
-            if args.tls_ca:
-                rec_argv += ["--tls-ca", str(Path(args.tls_ca).resolve())]
+            rec_argv += _tls_argv(args, router=False)
             recorder = Child("recorder", rec_argv, logdir)
             children.append(recorder)
             if not wait_recorder(mon.live, recorder.proc, timeout=args.start_timeout):
@@ -420,7 +445,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 registry = registered(run=rid, endpoint=mon_endpoint, mode=args.mode,
                                       scenario=str(Path(args.scenario).resolve()),
                                       auth=str(Path(args.auth).resolve()) if args.auth else None,
-                                      tls_ca=str(Path(args.tls_ca).resolve()) if args.tls_ca else None)
+                                      tls=_tls_config(args))
                 registry.__enter__()
             if not ready and time.monotonic() > deadline:
                 print(f"fleet run: nodes not live after {args.start_timeout:.0f} s: "

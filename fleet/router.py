@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             tls_ca=args.tls_ca,
             tls_cert=args.tls_cert,
             tls_key=args.tls_key,
+            tls_mutual=args.tls_mutual,
         )
     except (ValueError, TypeError) as e:
         print(f"fleet router: {e}", file=sys.stderr)

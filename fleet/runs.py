@@ -3,8 +3,8 @@ attaching commands (`fleet netem`, `fleet viewer`, `fleet record`) find them whe
 is given.
 
 One small JSON file per run in ``<temp dir>/fleet-runs-<uid>/<run>.json``: ``{"run", "endpoint",
-"pid", "mode", "scenario", "started", "auth", "tls_ca"}`` (the paths of its auth file and TLS CA,
-never a password or a key); written when the fleet is ready, removed when the launcher
+"pid", "mode", "scenario", "started", "auth", "tls"}`` (the paths of its auth file and of its TLS
+files, never a password or a key's content); written when the fleet is ready, removed when the launcher
 ends. A file whose launcher is gone (SIGKILL) is ignored and removed by the next lookup.
 """
 
@@ -41,7 +41,7 @@ def _alive(pid: int) -> bool:
 
 @contextlib.contextmanager
 def registered(*, run: str, endpoint: str, mode: str, scenario: str, auth: str | None = None,
-               tls_ca: str | None = None) -> Iterator[Path]:
+               tls: dict | None = None) -> Iterator[Path]:
     """Register a running fleet for the lifetime of the ``with`` block."""
     d = registry_dir()
     d.mkdir(mode=0o700, exist_ok=True)
@@ -49,7 +49,7 @@ def registered(*, run: str, endpoint: str, mode: str, scenario: str, auth: str |
     tmp = d / f".{run}.{os.getpid()}.tmp"
     tmp.write_text(json.dumps({"run": run, "endpoint": endpoint, "pid": os.getpid(), "mode": mode,
                                "scenario": scenario, "started": time.time(), "auth": auth,
-                               "tls_ca": tls_ca}))
+                               "tls": tls or {}}))
     os.replace(tmp, path)  # atomic: a reader sees the whole file or none
     try:
         yield path
@@ -117,7 +117,7 @@ def resolve_args(args: argparse.Namespace) -> None:
         rec = next((r for r in live_runs() if r["run"] == args.run), None)
         if rec is not None and rec.get("auth"):
             args.auth = rec["auth"]
-    if not given and getattr(args, "tls_ca", None) is None:  # and its TLS CA, if the run uses TLS
+    if not given and getattr(args, "tls_ca", None) is None:  # and its TLS settings, if the run uses TLS
         rec = next((r for r in live_runs() if r["run"] == args.run), None)
-        if rec is not None and rec.get("tls_ca"):
-            args.tls_ca = rec["tls_ca"]
+        for key, value in ((rec or {}).get("tls") or {}).items():  # make_config keywords = the flags' dests
+            setattr(args, key, value)

@@ -147,6 +147,7 @@ def make_config(
     tls_ca: str | None = None,
     tls_cert: str | None = None,
     tls_key: str | None = None,
+    tls_mutual: bool = False,
 ) -> zenoh.Config:
     """A zenoh.Config that is safe by default.
 
@@ -169,8 +170,11 @@ def make_config(
     - ``tls_ca``: a PEM CA certificate file: ``tls/`` endpoints verify the router's certificate
       against it (zenoh ``transport/link/tls/root_ca_certificate``); ``tls_cert`` + ``tls_key`` (PEM
       files, both or neither): this node's certificate and private key, for a router listening on a
-      ``tls/`` endpoint (``listen_certificate``/``listen_private_key``). TLS encrypts every link;
-      ``auth_file`` on top of it authenticates the clients.
+      ``tls/`` endpoint (``listen_certificate``/``listen_private_key``), also presented when this
+      node connects (``connect_certificate``/``connect_private_key``). ``tls_mutual``: mutual TLS
+      (``enable_mtls``): a router then accepts only clients whose certificate the CA signed, and a
+      client presents its own (needs ``tls_ca`` and ``tls_cert``/``tls_key``). TLS encrypts every
+      link; ``auth_file`` on top of it authenticates the clients by password.
 
     Multicast scouting and gossip are off unless a config file turns them on explicitly (which
     needs ``allow_nonlocal`` for multicast).
@@ -239,8 +243,14 @@ def make_config(
     if tls_ca is not None:
         _insert(config, "transport/link/tls/root_ca_certificate", str(Path(tls_ca).resolve()))
     if tls_cert is not None:
-        _insert(config, "transport/link/tls/listen_certificate", str(Path(tls_cert).resolve()))
-        _insert(config, "transport/link/tls/listen_private_key", str(Path(tls_key).resolve()))
+        for side in ("listen", "connect"):
+            _insert(config, f"transport/link/tls/{side}_certificate", str(Path(tls_cert).resolve()))
+            _insert(config, f"transport/link/tls/{side}_private_key", str(Path(tls_key).resolve()))
+    if tls_mutual:
+        if tls_ca is None or tls_cert is None:
+            raise ValueError("--tls-mutual needs --tls-ca (to verify the other side) and --tls-cert/--tls-key "
+                             "(this node's certificate, signed by that CA)")
+        _insert(config, "transport/link/tls/enable_mtls", True)
 
     # short lease, keep-alive matched, so a frozen node is noticed within ~1 s
     _insert(config, "transport/link/tx/lease", lease_ms)
@@ -325,6 +335,9 @@ def add_zenoh_args(
     g.add_argument("--tls-cert", default=None, metavar="FILE",
                    help="PEM certificate of this node (a router listening on a tls/ endpoint); with --tls-key")
     g.add_argument("--tls-key", default=None, metavar="FILE", help="PEM private key of --tls-cert")
+    g.add_argument("--tls-mutual", action="store_true",
+                   help="mutual TLS: a router accepts only clients with a certificate signed by --tls-ca; a "
+                        "client presents --tls-cert")
     g.add_argument(
         "--lease-ms", type=positive_int, default=DEFAULT_LEASE_MS,
         help=f"transport lease in ms (default {DEFAULT_LEASE_MS}: a frozen node is noticed in <1 s)",
@@ -356,6 +369,7 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
         tls_ca=getattr(args, "tls_ca", None),
         tls_cert=getattr(args, "tls_cert", None),
         tls_key=getattr(args, "tls_key", None),
+        tls_mutual=bool(getattr(args, "tls_mutual", False)),
     )
 
 

@@ -49,6 +49,14 @@ def test_tls_options_go_to_zenoh_and_are_checked(tmp_path):
         make_config(mode="client", connect=["tls/127.0.0.1:7999"], tls_ca=str(tmp_path / "missing.pem"))
     with pytest.raises(ValueError, match="non-loopback"):  # TLS does not lift the loopback rule
         make_config(mode="client", connect=["tls/10.0.0.1:7999"], tls_ca=str(ca))
+    # mutual TLS: the client presents its certificate; both sides enable mtls; it needs the CA and a cert
+    m = make_config(mode="client", connect=["tls/127.0.0.1:7999"], tls_ca=str(ca), tls_cert=str(cert),
+                    tls_key=str(key), tls_mutual=True)
+    assert m.get_json("transport/link/tls/connect_certificate") == f'"{cert.resolve()}"'
+    assert m.get_json("transport/link/tls/enable_mtls") == "true"
+    for kw in ({"tls_ca": str(ca)}, {"tls_cert": str(cert), "tls_key": str(key)}):
+        with pytest.raises(ValueError, match="--tls-mutual needs"):
+            make_config(mode="router", listen=["tls/127.0.0.1:7999"], tls_mutual=True, **kw)
 
 
 def test_fleet_run_tls_options_are_checked(tmp_path, capsys):
@@ -65,32 +73,43 @@ def test_fleet_run_tls_options_are_checked(tmp_path, capsys):
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_fleet_over_tls_equals_the_engine_and_refuses_plain_clients(tmp_path):
+@pytest.mark.parametrize("mutual", [False, True], ids=["server-cert", "mutual"])
+def test_fleet_over_tls_equals_the_engine_and_refuses_plain_clients(tmp_path, mutual):
+    """Server certificate: a plain-tcp client and a client trusting another CA are refused, a client
+    with the CA joins. Mutual (--tls-mutual; every node presents the fleet's certificate): a client
+    with the CA but no certificate, or with a certificate another CA signed, is refused too."""
     import zenoh
 
     from helpers_proc import PAPER, fleet_run, fleet_sim, trace_diff
 
     ca, cert, key = make_certs(tmp_path)
     (tmp_path / "other").mkdir()
-    other_ca, _, _ = make_certs(tmp_path / "other")
+    other_ca, other_cert, other_key = make_certs(tmp_path / "other")
     common = ["--t-end", "1", "--control-rate", "100", "--seed", "4"]
     fleet_sim([PAPER, *common, "--trace", tmp_path / "sim.npz"], timeout=300)
-    with fleet_run([str(PAPER), *common, "--tls-ca", str(ca), "--tls-cert", str(cert), "--tls-key", str(key),
-                    "--trace", str(tmp_path / "run.npz"), "--pace", "0.5"], tmp_path, tag="tls") as fr:
+    tls = ["--tls-ca", str(ca), "--tls-cert", str(cert), "--tls-key", str(key)] + (["--tls-mutual"] if mutual else [])
+    with fleet_run([str(PAPER), *common, *tls, "--trace", str(tmp_path / "run.npz"), "--pace", "0.5"], tmp_path,
+                   tag="tls") as fr:
         fr.wait_ready()
         assert f"router=tls/127.0.0.1:{fr.port}" in fr.stdout()
         tls_ep = f"tls/127.0.0.1:{fr.port}"
+        tries = {"plain tcp": (fr.endpoint, {}), "tls, another CA": (tls_ep, {"tls_ca": str(other_ca)})}
+        if mutual:
+            tries["mtls, no certificate"] = (tls_ep, {"tls_ca": str(ca)})
+            tries["mtls, another CA's certificate"] = (tls_ep, {"tls_ca": str(ca), "tls_cert": str(other_cert),
+                                                                "tls_key": str(other_key), "tls_mutual": True})
         refused = {}
-        for name, ep, f in (("plain tcp", fr.endpoint, None), ("tls, another CA", tls_ep, str(other_ca))):
+        for name, (ep, kw) in tries.items():
             try:
-                zenoh.open(make_config(mode="client", connect=[ep], tls_ca=f)).close()
+                zenoh.open(make_config(mode="client", connect=[ep], **kw)).close()
                 refused[name] = False
             except Exception as exc:  # noqa: BLE001 - zenoh.ZError: no transport could be opened
                 refused[name] = "Unable to connect" in str(exc)
-        ok = zenoh.open(make_config(mode="client", connect=[tls_ep], tls_ca=str(ca)))
+        good = {"tls_ca": str(ca)} | ({"tls_cert": str(cert), "tls_key": str(key), "tls_mutual": True} if mutual else {})
+        ok = zenoh.open(make_config(mode="client", connect=[tls_ep], **good))
         ok.close()
         rc = fr.wait()
-    assert refused == {"plain tcp": True, "tls, another CA": True}, refused
+    assert refused == {name: True for name in tries}, refused
     assert rc == 0, fr.diagnostics()
     diff = trace_diff(tmp_path / "run.npz", tmp_path / "sim.npz")
     assert max(diff.values()) == 0.0, diff
