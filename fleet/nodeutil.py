@@ -39,11 +39,18 @@ def launcher_gone() -> bool:
     return pid.isdigit() and os.getppid() != int(pid)
 
 
-def die_with_parent(sig: int = signal.SIGTERM):
+def die_with_parent(sig: int = signal.SIGKILL):
     """A ``preexec_fn`` for ``subprocess.Popen``: the child gets ``sig`` when the process that
     started it dies, also by SIGKILL (Linux ``prctl(PR_SET_PDEATHSIG)``; kept across exec of a
     non-setuid program, e.g. ``ip netns exec``). A launcher that is killed so cannot leak its nodes.
-    A parent that died before the call is caught by comparing the parent pid. Elsewhere: a no-op."""
+    A parent that died before the call is caught by comparing the parent pid. Elsewhere: a no-op.
+
+    SIGKILL by default: a launcher that stops normally stops its nodes itself (SIGTERM, then SIGKILL
+    after a grace), so this signal only ever comes when the launcher was killed, and the run's
+    results are lost with it anyway. SIGTERM was not enough: a node's Python handler (and the
+    orphan check of `StopFlag`) needs the GIL, and in about 1 of 15 loaded trials a node whose
+    router had just vanished had every thread frozen with 0 CPU (py-spy: the main thread waiting
+    in a 5 ms queue get for 30 s), so it never ran its handler and leaked."""
     parent = os.getpid()
 
     def preexec() -> None:

@@ -209,8 +209,9 @@ def test_sigterm_lockstep_mid_run_leaves_nothing(tmp_path):
 
 
 def test_sigkill_of_the_launcher_leaks_nothing(tmp_path):
-    """A launcher killed by SIGKILL cannot stop its nodes itself: each node gets SIGTERM from the
-    kernel when the launcher dies (PR_SET_PDEATHSIG) and exits; nothing keeps the port or a core.
+    """A launcher killed by SIGKILL cannot stop its nodes itself: each node gets SIGKILL from the
+    kernel when the launcher dies (PR_SET_PDEATHSIG; SIGTERM left about 1 node in 15 running under
+    load, its threads frozen) and ends; nothing keeps the port or a core.
     (Issue 10, finding 2: router, netem, plant and agents ran on with parent 1, forever.)"""
     args = [str(PAPER), "--mode", "realtime", "--control-rate", "100", "--forever"]
     with fleet_run(args, tmp_path, tag="kill9") as fr:
