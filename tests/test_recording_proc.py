@@ -68,7 +68,9 @@ def _steps(f) -> int:
 
 
 def test_recorder_sigkill_sigterm_fleet_unaffected(tmp_path):
-    t_end = 4.0
+    # 12 s paced at 1x: the second recorder (a fresh interpreter) joins the running fleet; on a loaded
+    # machine its start took most of a 4 s run (seen in a proof run: it never got 150 steps)
+    t_end = 12.0
     f0, f1 = tmp_path / "killed.mcap", tmp_path / "stopped.mcap"
     sim = subprocess.run(FLEET + ["sim", *RUN, "--t-end", str(t_end), "--json"], capture_output=True, text=True,
                          cwd=REPO, timeout=300)
@@ -80,8 +82,10 @@ def test_recorder_sigkill_sigterm_fleet_unaffected(tmp_path):
                                          str(PAPER), "--control-rate", "100", "--t-end", str(t_end), "--ident", "1"],
                                 log=tmp_path / "second.log")
         budget = run_deadline(t_end)
-        # the launcher's recorder has flushed a second of the run (paced at 1x real time)
+        # the launcher's recorder has flushed a second of the run (paced at 1x real time), and the
+        # second recorder records (its first chunk is in its file)
         wait_until(lambda: _steps(f0) >= 50, timeout=budget, interval=0.2, what="first chunks of the recording")
+        wait_until(lambda: _steps(f1) >= 1, timeout=budget, interval=0.2, what="the second recorder's first chunk")
         victim = fr.node("record", str(f0.resolve()))
         t_kill = time.time()
         os.kill(victim.pid, signal.SIGKILL)
