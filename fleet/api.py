@@ -132,8 +132,8 @@ def simulate(
     Returns a `SimulationResult` (t, eta, nu, tau, metrics, the engine's result, the run).
     Raises `fleet.scenario.ScenarioError` for a bad option, the message starting with its name
     (e.g. ``t_end: expected a finite number of seconds > 0, got '-1'``), or a bad scenario file.
-    A scenario's node faults ([[faults]] node = ...) are not applied (they need `fleet run`), as
-    in `fleet sim`; a `UserWarning` says so.
+    A scenario's node faults ([[faults]] node = "agent<i>") are agent outages, as in `fleet sim`
+    and a lockstep `fleet run` (`fleet.outages`): zero thrust, no poses, a restart's fresh estimator.
     """
     from fleet.runspec import netem_from_args, run_engine, run_spec_from_args
 

@@ -10,9 +10,10 @@ Two paths with identical arithmetic:
   of non-acoustic links, with any stale policy. The links' sends run in compiled code too
   (`fleet.linkplan`, `netem.kernel`): per link and sample, the newest pose delivered; the loop keeps
   the measurements sent and reads each agent's neighbours from them (neighbour lists: no N x N work);
-- per sample in Python (`_run_stepwise`): acoustic links (their loss follows the true positions) and
-  any other links object; it is also the reference the compiled path is tested against
-  (`simulate(..., compiled=False)`).
+- per sample in Python (`_run_stepwise`): acoustic links (their loss follows the true positions),
+  any other links object, and agent outages (the scenario's node faults, `fleet.outages`: an agent
+  lost, frozen or restarted as the lockstep plant applies them); it is also the reference the
+  compiled path is tested against (`simulate(..., compiled=False)`).
 """
 
 from __future__ import annotations
@@ -29,8 +30,9 @@ from agents.neighbours import NeighbourTable, StalePolicy
 from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all  # noqa: F401  (re-exported)
 from fleet.kinematics import eta_dot
 from fleet.linkplan import compile_links
+from fleet.outages import outages_of
 from fleet.reference import pack
-from fleet.scenario import RunSpec
+from fleet.scenario import RunSpec, node_faults
 from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise, draw_fleet
 
@@ -194,9 +196,15 @@ def simulate(
     stale: what agents do with stale neighbours (None = use the latest value, as with ideal links).
     progress(k, steps) is called between chunks.
     compiled: False forces the per-sample Python path (the reference the compiled one is tested
-    against); True (default) compiles everything but acoustic links and unknown link objects.
-    On the compiled path the bus's own `Link`s carry nothing (its scheduled updates are applied):
-    the link statistics are in the result's `links`.
+    against); True (default) compiles everything but acoustic links, unknown link objects and
+    runs with node faults. On the compiled path the bus's own `Link`s carry nothing (its scheduled
+    updates are applied): the link statistics are in the result's `links`.
+
+    The scenario's node faults ([[faults]] node = "agent<i>") are agent outages (`fleet.outages`),
+    modelled as the lockstep plant and netem node apply them: the agent's vessel gets zero thrust, it
+    sends no pose and receives none until it is back (its links hold what they carry), and a
+    ``restart`` brings it back with a fresh controller state and neighbour table. With ideal links
+    such a run carries its poses through an ideal `LinkBus`, as the netem node does.
     """
     n, steps, h = run.n, run.steps, run.h
     sc = run.scenario
@@ -212,9 +220,15 @@ def simulate(
     stop = -1
     link_stats = None
     plan = None
-    if links is not None and compiled:
+    outages = outages_of(faults=node_faults(sc), n=n, h=h)
+    if outages and links is None:  # what the lockstep netem node does with no spec: an ideal bus
+        from fleet.linkbus import LinkBus
+        from netem.spec import parse_netem_spec
+
+        links = LinkBus(spec=parse_netem_spec(""), n=n, adjacency=sc.adjacency, seed=run.seed)
+    if links is not None and compiled and not outages:
         plan = compile_links(links, steps=steps, h=h)
-    if (links is None or plan is not None) and compiled:
+    if (links is None or plan is not None) and compiled and not outages:
         ptr, idx, wts, code, dlt = _neighbour_lists(weights, sc.delta, plan=plan, stale=stale is not None)
         policy = stale if stale is not None else StalePolicy.latest(n=n)
         kinds = np.array([POLICY_CODE.get(policy.for_agent(i).kind, 0) for i in range(n)], np.int64)
@@ -244,7 +258,8 @@ def simulate(
         if plan is not None:
             link_stats = plan.stats(last=steps - 1 if stop < 0 else stop)
     else:
-        stop, link_stats = _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, links, stale, progress)
+        stop, link_stats = _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, links, stale,
+                                         progress, outages)
     wall = time.perf_counter() - t0
     kk = steps if stop < 0 else stop + 1
     return SimResult(
@@ -257,8 +272,11 @@ def simulate(
     )
 
 
-def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, links, stale, progress):
-    """The per-sample Python loop around the compiled steps (link model and/or stale policy)."""
+def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, links, stale, progress, outages=()):
+    """The per-sample Python loop around the compiled steps (link model and/or stale policy, agent
+    outages: an out agent neither publishes nor is delivered to, its controller does not run (its
+    state is kept; NaN recorded for its e, z, v_hat, vartheta, theta), its vessel gets zero thrust;
+    a ``reset`` outage ends with the scenario's initial controller state and an empty table)."""
     n, steps, h = run.n, run.steps, run.h
     sc = run.scenario
     p = run.plant
@@ -266,11 +284,18 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
     tables = [NeighbourTable(n=n, me=i) for i in range(n)]
     nbrs = [np.nonzero(sc.adjacency[i] > 0)[0] for i in range(n)]
     delayed = InputDelay(n=n, samples=run.input_delay)
+    out: list[int] = []
     for k in range(steps):
         t = k * h
         noise = draw_fleet(noises)[0]
         meas = measure(x, noise)
         ref = reference_all(traj, run.offsets, t)
+        if outages:
+            for o in outages:
+                if o.reset and o.k_to == k:  # back as a new process: fresh estimator, empty table
+                    state[o.agent] = run.state0[o.agent]
+                    tables[o.agent] = NeighbourTable(n=n, me=o.agent)
+            out = sorted({o.agent for o in outages if o.covers(k)})
         if links is None:
             for i in range(n):
                 for j in nbrs[i]:
@@ -280,8 +305,11 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
             if set_positions is not None:  # acoustic links: the channel follows the TRUE positions
                 set_positions(positions=x[:, :3])
             for j in range(n):
-                links.publish(src=j, t=t, step=k, eta=meas[j, :6], nu=meas[j, 6:])
+                if j not in out:
+                    links.publish(src=j, t=t, step=k, eta=meas[j, :6], nu=meas[j, 6:])
             for i in range(n):
+                if i in out:
+                    continue
                 for d in links.deliver(dst=i, t=t):
                     tables[i].update(src=d.src, t_sent=d.t_sent, eta=d.eta, nu=d.nu)
         known_eta = np.empty((n, n, 6))
@@ -289,9 +317,14 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
         w = np.empty((n, n))
         for i in range(n):
             known_eta[i], known_nu[i], w[i] = tables[i].view(t=t, base_weights=weights[i], policy=policy.for_agent(i))
+        kept = state[out].copy() if out else None
         state, tau, diag = controller_step(
             state, run.gains, meas[:, :6].copy(), meas[:, 6:].copy(), known_eta, known_nu, w, sc.delta, b, ref, h
         )
+        if out:  # no controller runs for an out agent: its state is kept, its vessel gets zero thrust
+            state[out] = kept
+            tau[out] = 0.0
+            diag[out] = np.nan
         tau = delayed.push(k=k, tau=tau)
         rec["eta"][k] = x[:, :6]
         rec["nu"][k] = x[:, 6:]
@@ -303,6 +336,9 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
         rec["eta_d"][k] = ref[:, 0]
         if record_theta:
             rec["theta"][k] = state[:, 6:30]
+        if out:  # (as the plant records an agent that sent no Control: v_hat NaN)
+            for name in ("v_hat", "vartheta", "theta") if record_theta else ("v_hat", "vartheta"):
+                rec[name][k, out] = np.nan
         if check_divergence(x, tau, ref, DIVERGENCE_LIMIT):
             return k, (links.stats() if links is not None else None)
         x = rk4_hold(t, x, saturate(tau, p.tau_max), h / run.substeps, run.substeps, p.m_diag, p.d_diag,

@@ -97,9 +97,10 @@ class Restarts:
             print(f"fleet run: {c.name} exited with code {c.proc.returncode}; restart {k + 1}/{self.limit} "
                   f"in {RESTART_BACKOFF_S * 2 ** k:.1f} s", file=sys.stderr, flush=True)
 
-    def force(self, name: str, *, now: float) -> None:
-        """Restart ``name`` once it has exited (a scheduled ``restart`` fault), whatever the policy."""
-        self.due[name] = now + RESTART_BACKOFF_S
+    def force(self, name: str, *, now: float, after: float = RESTART_BACKOFF_S) -> None:
+        """Restart ``name`` once it has exited, ``after`` s from now (a scheduled ``restart`` fault),
+        whatever the policy."""
+        self.due[name] = now + max(RESTART_BACKOFF_S, after)
 
     def run_due(self, children: list[Child], *, now: float) -> None:
         for name, at in list(self.due.items()):
@@ -116,8 +117,11 @@ class Restarts:
             self.log.append({"node": name, "exit_code": old.proc.returncode, "restarted_wall_s": now})
 
 
-def _apply_node_fault(ft, children: list[Child], restarts: Restarts, *, t_sim: float, now: float) -> dict:
-    """Do one scheduled node fault ([[faults]] node/action) to the launcher's child of that name."""
+def _apply_node_fault(ft, children: list[Child], restarts: Restarts, *, t_sim: float, now: float,
+                      mode: str) -> dict:
+    """Do one scheduled node fault ([[faults]] node/action) to the launcher's child of that name. A
+    restart is started again RESTART_BACKOFF_S after its exit in lockstep (the plant holds the
+    scheduled step until it is back), and ``down`` s after the kill in realtime (sim ~ wall time)."""
     c = next((c for c in children if c.name == ft.node), None)
     done = {"at": ft.at, "node": ft.node, "action": ft.action, "applied_t": round(t_sim, 6)}
     if c is None or c.proc.poll() is not None:
@@ -126,7 +130,7 @@ def _apply_node_fault(ft, children: list[Child], restarts: Restarts, *, t_sim: f
     sig = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT, "restart": signal.SIGKILL}[ft.action]
     c.proc.send_signal(sig)
     if ft.action == "restart":
-        restarts.force(c.name, now=now)
+        restarts.force(c.name, now=now, after=ft.down if mode == "realtime" else RESTART_BACKOFF_S)
     print(f"fleet run: fault at t={ft.at:g} s: {ft.action} {ft.node}", file=sys.stderr, flush=True)
     return done
 
@@ -371,8 +375,11 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         endpoint, mon_endpoint = plan.router_endpoint, plan.monitor_endpoint
     else:
         auth = ["--auth", str(Path(args.auth).resolve())] if args.auth else []
+        # lockstep: the router's lease too (a resumed SIGSTOPped agent otherwise finds the router's 500 ms
+        # lease past, drops its link and reconnects: its token flaps just as the plant takes it back)
+        lease = ["--lease-ms", str(LOCKSTEP_LEASE_MS)] if args.mode == "lockstep" else []
         routers = [("router", [sys.executable, "-m", "fleet.router", "--listen", endpoint, "--run", rid, *auth,
-                               *_tls_argv(args, router=True)])]
+                               *_tls_argv(args, router=True), *lease])]
         conn = ["--connect", endpoint, *auth, *_tls_argv(args, router=False)]
         nodes = ([("netem", py + ["netem"] + common + conn)]
                  + [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
@@ -454,7 +461,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             mon.poll()
             while ready and faults_due and mon.last_clock is not None and faults_due[0].at <= mon.last_clock.t + 1e-9:
                 faults_done.append(_apply_node_fault(faults_due.pop(0), children, restarts, t_sim=mon.last_clock.t,
-                                                     now=time.monotonic()))
+                                                     now=time.monotonic(), mode=args.mode))
             if tty and time.monotonic() - last > 0.25:
                 last = time.monotonic()
                 sys.stderr.write("\r" + _status(mon, t_start).ljust(100))

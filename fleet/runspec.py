@@ -130,23 +130,18 @@ def engine_stale(run, links, *, policy: str | None = None):
     return None
 
 
-#: what `run_engine` says about a scenario's node faults (the engine has no nodes to kill)
-NODE_FAULTS_NOTE = "the scenario's node faults ([[faults]] node = ...) are applied by fleet run only"
-
-
 def run_engine(run, spec, *, note=None):
     """`fleet sim`'s run in the single-process engine, shared by `fleet sim` and `fleet.api.simulate`
     (so the two cannot drift): the link model (`engine_links`), the stale policy (`engine_stale`),
     `fleet.engine.simulate` and the metrics of `fleet sim --json` (`fleet.metrics.metrics_of`).
 
-    spec: the run's `NetemSpec` or None (`netem_from_args`). note(text) is called, before the run,
-    with NODE_FAULTS_NOTE when the scenario has node faults. Returns ``(SimResult, metrics dict)``."""
+    spec: the run's `NetemSpec` or None (`netem_from_args`). The scenario's node faults are agent
+    outages, as a lockstep `fleet run` applies them (`fleet.outages`). note(text) is kept for
+    callers that print what the run does not apply (today nothing). Returns ``(SimResult, metrics)``."""
     from fleet.engine import simulate
     from fleet.metrics import metrics_of
 
     links = engine_links(run, spec)
-    if note is not None and any(ft.node for ft in run.scenario.file.faults):
-        note(NODE_FAULTS_NOTE)
     stale = engine_stale(run, links)
     res = simulate(run, links=links, stale=stale)
     return res, metrics_of(res, run)

@@ -232,19 +232,25 @@ class NetemTable(_S, kw_only=True):
 
 
 FAULT_ACTIONS = ("kill", "stop", "cont", "restart")
+#: a ``restart`` fault's default downtime, s (lockstep/engine: back at the first sample >= at + down;
+#: realtime: the earliest restart, the new process's start-up comes on top)
+DEFAULT_RESTART_DOWN_S = 1.0
 
 
 class Fault(_S, kw_only=True):
     """One entry of the fault schedule ``[[faults]]``: at ``at`` simulated seconds, either a link
     change (``link`` = "i->j", "i<->j" or "all"; ``netem`` = the words of `fleet netem set`, e.g.
     "cut", "clear", "loss 30%") or a node action (``node`` = "agent<i>"; ``action`` = kill | stop |
-    cont | restart; `fleet run` only)."""
+    cont | restart; ``down`` = a restart's downtime, s). In lockstep and in the engine a node fault
+    is an agent outage on the sample grid (`fleet.outages`), exact and reproducible; in realtime it
+    is the signal, sent when the run's clock passes ``at``."""
 
     at: float
     link: str = ""
     netem: str = ""
     node: str = ""
     action: str = ""
+    down: float = DEFAULT_RESTART_DOWN_S
 
     def update_text(self) -> str:
         """A link fault as a live update ("2->3: cut", "*: clear") for `LinkBus.apply_update`."""
@@ -534,6 +540,10 @@ def _check_faults(sc: Scenario) -> None:
                 raise _err(src, f"{where}.node", f'"agent<i>" with i in 1..{n}, not {ft.node!r}')
             if ft.action not in FAULT_ACTIONS:
                 raise _err(src, f"{where}.action", f"one of {', '.join(FAULT_ACTIONS)}, not {ft.action!r}")
+            if not (math.isfinite(ft.down) and ft.down >= 0):
+                raise _err(src, f"{where}.down", f"must be a finite downtime >= 0 s, not {ft.down}")
+            if ft.down != DEFAULT_RESTART_DOWN_S and ft.action != "restart":
+                raise _err(src, f"{where}.down", f"is a restart's downtime; action {ft.action!r} takes none")
 
 
 def link_schedule(sc: Scenario) -> list[tuple[float, str]]:

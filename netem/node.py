@@ -71,6 +71,8 @@ class NetemNode:
         self._seen_departures = 0
         self.departure_count = [0] * self.n
         self.announced: dict[int, tuple[int, int]] = {}  # agent index -> (departure count, from step)
+        # agent index -> [[from step, to step or None], ...]: steps the plant announced it does not serve
+        self.excluded: dict[int, list[list]] = {}
         self.rx_pubs = [declare_lockstep_publisher(session, keys.pose_rx(run=self.rid, vessel=i + 1)) for i in range(self.n)]
         self.stats_pub = session.declare_publisher(keys.link_stats(run=self.rid))
         self.ack_pub = session.declare_publisher(keys.netem_ack(run=self.rid))
@@ -85,7 +87,8 @@ class NetemNode:
             self._subscribe_states()
 
     def _members(self, k: int) -> set[int]:
-        """Lockstep: the agents (0-based) whose pose of step ``k`` to wait for: never lost and token
+        """Lockstep: the agents (0-based) whose pose of step ``k`` to wait for: not left out by the
+        plant's announcement in force at step k (a scheduled outage), and never lost with its token
         alive, or announced by the plant as a member again from a step <= k after its latest loss (a
         rejoined agent gets no state before that step, so it sends no pose)."""
         for _, payload in self.members_in.drain():
@@ -95,6 +98,13 @@ class NetemNode:
             for a, c in zip(m.members, m.departures or (0,) * len(m.members)):
                 if 1 <= a <= self.n and c >= self.announced.get(a - 1, (-1, 0))[0]:
                     self.announced[a - 1] = (c, m.step)
+            for a in range(self.n):  # left out: not served from m.step until an announcement names it
+                win = self.excluded.setdefault(a, [])
+                if a + 1 in m.members:
+                    if win and win[-1][1] is None:
+                        win[-1][1] = m.step
+                elif not win or win[-1][1] is not None:
+                    win.append([m.step, None])
         for role, ident, _ in self.live.departed[self._seen_departures:]:
             self._seen_departures += 1
             if role == "agent" and ident.isdigit() and 1 <= int(ident) <= self.n:
@@ -102,6 +112,8 @@ class NetemNode:
         out = set()
         alive = self.live.agents()
         for a in range(self.n):
+            if any(k0 <= k and (k1 is None or k < k1) for k0, k1 in self.excluded.get(a, ())):
+                continue  # the plant serves it no state at step k (a scheduled outage, or lost)
             lost = self.departure_count[a]
             if lost == 0:
                 if a + 1 in alive:

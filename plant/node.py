@@ -3,7 +3,11 @@ plant.integrate.rk4_hold and plant.noise, the same code the single-process engin
 
 lockstep: publish VesselState k of every vessel -> wait for Control k of every LIVE agent -> RK4 over
 [t_k, t_k+1) with tau held -> k+1. A dead agent (its liveliness token gone) gets zero thrust; its
-vessel drifts. realtime: the same step paced by the wall clock, with the newest tau of each vessel.
+vessel drifts. The scenario's node faults are agent outages the plant owns in lockstep
+(`fleet.outages`): from the outage's first sample the agent gets no state and zero thrust, whenever
+the launcher's signal lands; at its last it is taken back, the plant holding that sample until the
+agent is there again (a restarted process: its new token after the old one went), and both steps are
+announced to the netem node (wire.Membership): the same run as the engine's, bit for bit. realtime: the same step paced by the wall clock, with the newest tau of each vessel.
 It records the run (true eta, nu, tau, v_hat at every control instant) and writes it with --result.
 """
 
@@ -19,9 +23,10 @@ import numpy as np
 from fleet import keys, wire
 from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all
 from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
+from fleet.outages import outages_of
 from fleet.reference import pack
 from fleet.runspec import run_spec_from_args
-from fleet.scenario import ScenarioError
+from fleet.scenario import ScenarioError, node_faults
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise, draw_fleet
@@ -70,6 +75,10 @@ class PlantNode:
         self.late_taus = 0
         self.latest_vhat = np.full((n, 6), np.nan)
         self.input_delay = InputDelay(n=n, samples=run.input_delay)
+        # lockstep: the scheduled outages (node faults) and the agents out by them now; per out agent
+        # its departure count when the outage began (a restart is back after a departure more)
+        self.outages = outages_of(faults=node_faults(sc), n=n, h=run.h) if self.mode == "lockstep" else []
+        self.out: dict[int, int] = {}
         # the run's newest Formation (a live Delta edit), kept for an agent that starts late (a restart)
         # and asks for it (``keys.formation`` queryable): it must not fly the scenario's shape
         self.form_lock = threading.Lock()
@@ -157,6 +166,8 @@ class PlantNode:
                 self.departure_count[int(ident) - 1] += 1
         rejoined = False
         for i in range(self.n):
+            if i in self.out:  # out by the schedule: it is taken back at its scheduled step only
+                continue
             if ((i + 1) not in alive or i in gone) and i not in self.dead and self.started:
                 self.dead[i] = time.monotonic()
                 self.departures.append([i + 1, self.t_sim, float("nan")])
@@ -171,16 +182,72 @@ class PlantNode:
                         break
                 print(f"fleet plant: agent {i + 1} rejoined at t={self.t_sim:.3f} s", file=sys.stderr, flush=True)
         if rejoined:  # before this step's states: a lockstep netem waits for its pose from this step on
-            members = tuple(i + 1 for i in range(self.n) if i not in self.dead)
-            self.members_pub.put(wire.encode(wire.Membership(
-                step=self.k_now, t=self.t_sim, members=members, departures=tuple(int(self.departure_count[m - 1]) for m in members))))
+            self._announce()
         return alive
+
+    def _announce(self) -> None:
+        """Tell the netem node who is served from this step on (before the step's states)."""
+        members = tuple(i + 1 for i in range(self.n) if i not in self.dead and i not in self.out)
+        self.members_pub.put(wire.encode(wire.Membership(
+            step=self.k_now, t=self.t_sim, members=members,
+            departures=tuple(int(self.departure_count[m - 1]) for m in members))))
+
+    def _apply_outages(self, k: int) -> None:
+        """Lockstep, at the start of sample k (before its states): the scheduled outages that end at k
+        (wait until the agent is back: its token alive, and for a restart a departure more than when
+        it went out) and those that begin at k; announce and publish the clock if any did."""
+        changed = False
+        for o in self.outages:
+            if o.k_to == k and o.agent in self.out:
+                self._await_return(o)
+                changed = True
+        for o in self.outages:
+            if o.k_from == k and o.agent not in self.out:
+                self._update_dead()
+                self.out[o.agent] = int(self.departure_count[o.agent])
+                self.departures.append([o.agent + 1, self.t_sim, float("nan")])
+                what = "restarted" if o.reset else ("stopped" if o.k_to is not None else "lost")
+                print(f"fleet plant: agent {o.agent + 1} out at t={self.t_sim:.3f} s by the fault schedule ({what}; "
+                      "its vessel gets zero thrust)", file=sys.stderr, flush=True)
+                changed = True
+        if changed:
+            self._announce()
+            self.clock_pub.put(wire.encode(wire.Clock(step=k, t=self.t_sim, wall=time.time(), mode=self.mode,
+                                                      paused=self.paused)))
+
+    def _await_return(self, o) -> None:
+        """Hold sample o.k_to until agent o.agent is back (at most --start-timeout s: then it stays
+        lost, and can rejoin as an agent whose token came back does)."""
+        i = o.agent
+        self.clock_pub.put(wire.encode(wire.Clock(step=self.k_now, t=self.t_sim, wall=time.time(), mode=self.mode,
+                                                  paused=self.paused)))  # so the launcher's signal lands
+        deadline = time.monotonic() + self.args.start_timeout
+        back = False
+        while not self.stop and time.monotonic() < deadline:
+            alive = self._update_dead()
+            if (i + 1) in alive and (not o.reset or self.departure_count[i] > self.out[i]):
+                back = True
+                break
+            self._drain(timeout=0.05)
+        del self.out[i]
+        if back:
+            self.dead.pop(i, None)
+            for d in reversed(self.departures):
+                if d[0] == i + 1:
+                    d[2] = self.t_sim
+                    break
+            print(f"fleet plant: agent {i + 1} back at t={self.t_sim:.3f} s by the fault schedule", file=sys.stderr,
+                  flush=True)
+        elif not self.stop:
+            self.dead[i] = time.monotonic()
+            print(f"fleet plant: agent {i + 1} was not back for its scheduled step (t={self.t_sim:.3f} s) within "
+                  f"{self.args.start_timeout:.0f} s: it stays lost", file=sys.stderr, flush=True)
 
     # ---- the run ----------------------------------------------------------------------------
     def publish_states(self, k: int, t: float, meas: np.ndarray) -> None:
         wall = time.time()
         for i in range(self.n):
-            if i in self.dead:
+            if i in self.dead or i in self.out:
                 continue
             self.pubs[i].put(wire.encode(wire.VesselState(
                 vessel=i + 1, step=k, t=t, eta=wire.vec(self.x[i, :6]), nu=wire.vec(self.x[i, 6:]),
@@ -242,6 +309,8 @@ class PlantNode:
             noise = draw_fleet(self.noises)[0]
             meas = measure(self.x, noise)
             self.t_sim, self.k_now = t, k
+            if self.outages:
+                self._apply_outages(k)
             self._update_dead(rejoin=True)
             self.publish_states(k, t, meas)
             if k % clock_every == 0:
@@ -279,7 +348,7 @@ class PlantNode:
                 self._update_dead()
                 tau = self.latest_tau.copy()
                 vhat = self.latest_vhat.copy()
-            for i in self.dead:
+            for i in (*self.dead, *self.out):
                 tau[i] = 0.0
             tau = self.input_delay.push(k=k, tau=tau)  # --input-delay d: the tau of sample k - d acts
             ref = reference_all(self.traj, run.offsets, t)
@@ -308,7 +377,7 @@ class PlantNode:
                     f, t=np.arange(first, k) * h, eta=rec["eta"][order], nu=rec["nu"][order],
                     tau=rec["tau"][order], v_hat=rec["v_hat"][order], eta_d=rec["eta_d"][order],
                     diverged=diverged, wall_s=wall, steps=k,
-                    dead=np.array(sorted(i + 1 for i in self.dead), dtype=int),
+                    dead=np.array(sorted(i + 1 for i in {*self.dead, *self.out}), dtype=int),
                     departures=np.array(self.departures, dtype=float).reshape(-1, 3),
                     dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
                     overruns=self.overruns, late_taus=self.late_taus,
@@ -322,7 +391,7 @@ class PlantNode:
         while not self.stop:
             got = self.pending.get(k, {})
             self._update_dead()
-            if all((i in got) or (i in self.dead) for i in range(n)):
+            if all((i in got) or (i in self.dead) or (i in self.out) for i in range(n)):
                 break
             self._drain(timeout=0.05)
         else:

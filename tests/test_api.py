@@ -121,10 +121,15 @@ def test_import_fleet_stays_cheap():
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True, timeout=60)
 
 
-def test_node_faults_warn(tmp_path, paper_text):
-    """As `fleet sim` says on stderr, the engine applies no node fault: a UserWarning at the caller."""
+def test_node_faults_are_outages(tmp_path, paper_text):
+    """The engine applies node faults as `fleet run` in lockstep does (`fleet.outages`): agent 1
+    killed at 0.05 s gives its vessel zero thrust from sample 5 (100 Hz) on; before, the run is the
+    plain one bit for bit; the other vessels stay controlled."""
     sc = tmp_path / "nf.toml"
     sc.write_text(paper_text + '\n[[faults]]\nat = 0.05\nnode = "agent1"\naction = "kill"\n')
-    with pytest.warns(UserWarning, match="applied by fleet run only") as w:
-        simulate(scenario=sc, t_end=0.1)
-    assert w[0].filename == __file__
+    plain = tmp_path / "plain.toml"
+    plain.write_text(paper_text)
+    r = simulate(scenario=sc, t_end=0.2, control_rate=100.0)
+    p = simulate(scenario=plain, t_end=0.2, control_rate=100.0)
+    assert np.array_equal(r.tau[:5], p.tau[:5])
+    assert np.all(r.tau[5:, 0] == 0.0) and np.all(np.abs(r.tau[5:, 1:]).sum(axis=2) > 0)

@@ -26,10 +26,13 @@ from helpers_proc import (
     PAPER,
     START_S,
     fleet_run,
+    fleet_sim,
     load_trace,
     port_is_free,
     procs_with,
     run_deadline,
+    run_to_end,
+    trace_diff,
     wait_until,
     zenoh_client,
 )
@@ -355,6 +358,45 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
     print(f"\nagent 3 restarted: lost at {dep[0]['lost_t']:.2f} s, rejoined at {t_back:.2f} s (sim); |e| {peak:.2f} "
           f"after the rejoin, {final:.3f} at {t[-1]:.1f} s; late steps {100 * (rep.get('late_ratio') or 0.0):.1f} %")
     assert final < 0.5 * peak, f"|e| did not fall back: {peak:.3f} after the rejoin, {final:.3f} at the end"
+
+
+RESTART_AT_5 = '\n[[faults]]\nat = 5.0\nnode = "agent3"\naction = "restart"\ndown = 1.0\n'
+
+
+def test_scheduled_restart_lockstep_equals_engine(tmp_path):
+    """Issue 10: agent 3 killed at 5 s of a 30 s lockstep run and restarted (a ``restart`` fault,
+    down 1 s). The plant owns the schedule: from sample 500 it serves agent 3 no state and its vessel
+    no thrust, whenever the launcher's SIGKILL lands; it holds sample 600 until the new process's
+    token is there; the netem node follows its announcements. The run equals the engine given the
+    same schedule bit for bit (max abs difference 0.0 in eta, nu, tau), so two runs are identical
+    to each other too. The restarted agent (fresh estimator) brings the true consensus error back
+    below its value at the fault within 2 s of its return (measured: 0.84 s; the run is exact, so
+    that figure is the same on every machine)."""
+    scen = tmp_path / "restart.toml"
+    scen.write_text(PAPER.read_text() + RESTART_AT_5)
+    common = ["--control-rate", "100", "--t-end", "30"]
+    fleet_sim([scen, *common, "--trace", tmp_path / "sim.npz"], timeout=300)
+    rc, fr = run_to_end([str(scen), *common, "--json", "--trace", str(tmp_path / "run.npz")], tmp_path,
+                        tag="sched-restart")
+    assert rc == 0, fr.diagnostics()
+    rep = fr.json()
+    assert [(r["node"], r["exit_code"]) for r in rep["restarts"]] == [("agent3", -signal.SIGKILL)], rep["restarts"]
+    assert rep["departures"] == [{"agent": 3, "lost_t": 5.0, "rejoined_t": 6.0}], rep["departures"]
+    assert rep["dead_agents"] == []
+    same = trace_diff(tmp_path / "run.npz", tmp_path / "sim.npz")
+    assert max(same.values()) == 0.0, same
+    from test_emulator_realtime import true_error_norm
+
+    tr = load_trace(tmp_path / "run.npz")
+    assert np.all(tr["tau"][500:600, 2] == 0.0) and np.all(np.abs(tr["tau"][600:, 2]).sum(axis=1) > 0)
+    t, en = true_error_norm(PAPER, tr)
+    pre = float(en[500])
+    after = np.nonzero(t >= 6.0)[0]
+    above = after[en[after] >= pre]
+    back_in = float(t[above[-1]] + 0.01 - 6.0) if above.size else 0.0
+    print(f"\nscheduled restart of agent 3 (lockstep == engine): |e| {pre:.3f} at the fault, peak "
+          f"{en[after].max():.2f} after the return, below {pre:.3f} for good {back_in:.2f} s after it")
+    assert back_in < 2.0, f"|e| stayed above its value at the fault ({pre:.3f}) until {back_in:.2f} s after the return"
 
 
 @pytest.mark.parametrize(("role", "mode"), [("plant", "lockstep"), ("netem", "realtime"), ("router", "lockstep"),

@@ -88,25 +88,28 @@ def test_node_faults_stop_and_resume_an_agent_realtime(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_node_faults_stop_and_resume_an_agent_lockstep(tmp_path):
-    """The same schedule in lockstep: the frozen agent holds the barrier until its lease lapses, is
-    lost, and when resumed the plant takes it back at an announced step (wire.Membership): the netem
-    node waits for its pose from that step only, the agent answers that step; no deadlock, the run
-    reaches its end with every agent live."""
+    """The same schedule in lockstep is an outage the plant owns (`fleet.outages`): agent 2 gets no
+    state from sample 100 (1 s) and is taken back at sample 200 (2 s), whenever the launcher's
+    SIGSTOP and SIGCONT land; the netem node follows the plant's announcements (wire.Membership).
+    The run equals the engine given the same schedule bit for bit, and vessel 2 is controlled at
+    every step after its return (the frozen process resumes with the state it had at sample 99)."""
     scen = tmp_path / "freeze.toml"
     scen.write_text(_with('\n[[faults]]\nat = 1.0\nnode = "agent2"\naction = "stop"\n'
                           '[[faults]]\nat = 2.0\nnode = "agent2"\naction = "cont"\n'))
-    rc, fr = run_to_end([str(scen), "--control-rate", "100", "--t-end", "6", "--pace", "1", "--json",
-                         "--trace", str(tmp_path / "ls.npz")], tmp_path, tag="ls-freeze")
+    common = ["--control-rate", "100", "--t-end", "6"]
+    fleet_sim([scen, *common, "--trace", tmp_path / "sim.npz"], timeout=300)
+    rc, fr = run_to_end([str(scen), *common, "--pace", "1", "--json", "--trace", str(tmp_path / "ls.npz")], tmp_path,
+                        tag="ls-freeze")
     assert rc == 0, fr.diagnostics()
     rep = fr.json()
-    dep = [d for d in rep["departures"] if d["agent"] == 2]
-    assert len(dep) == 1 and dep[0]["rejoined_t"] is not None and dep[0]["rejoined_t"] >= 2.0, rep["departures"]
+    assert rep["departures"] == [{"agent": 2, "lost_t": 1.0, "rejoined_t": 2.0}], rep["departures"]
     assert rep["dead_agents"] == []
+    same = trace_diff(tmp_path / "ls.npz", tmp_path / "sim.npz")
+    assert max(same.values()) == 0.0, same
     import numpy as np
 
     from helpers_proc import load_trace
 
     tr = load_trace(tmp_path / "ls.npz")
-    back = int(round(dep[0]["rejoined_t"] * 100)) + 1
-    assert np.all(np.abs(tr["tau"][back:, 1]).sum(axis=1) > 0), "vessel 2 is controlled at every step after its rejoin"
-    print(f"\nlockstep freeze of agent 2: departures {rep['departures']}")
+    assert np.all(tr["tau"][100:200, 1] == 0.0)
+    assert np.all(np.abs(tr["tau"][200:, 1]).sum(axis=1) > 0), "vessel 2 is controlled at every step after its return"
