@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import signal
 import threading
@@ -397,6 +398,40 @@ def test_scheduled_restart_lockstep_equals_engine(tmp_path):
     print(f"\nscheduled restart of agent 3 (lockstep == engine): |e| {pre:.3f} at the fault, peak "
           f"{en[after].max():.2f} after the return, below {pre:.3f} for good {back_in:.2f} s after it")
     assert back_in < 2.0, f"|e| stayed above its value at the fault ({pre:.3f}) until {back_in:.2f} s after the return"
+
+
+def test_a_killed_viewer_leaves_the_fleet_unaffected(tmp_path):
+    """Issue 10: a `fleet viewer` attached to a running lockstep fleet (found by its run id) is
+    SIGKILLed mid-run: the fleet runs to its end, exit 0, and its metrics are the engine's to the
+    last digit (the viewer only listens and publishes on request; nothing waits for it)."""
+    from fleet.nodeutil import LiveSet
+    from helpers_proc import FLEET, free_port
+
+    t_end = 8.0
+    common = [str(PAPER), "--control-rate", "100", "--t-end", str(t_end)]
+    sim = fleet_sim([*common, "--json"], timeout=300)
+    sim_m = json.loads(sim.stdout.strip().splitlines()[-1])
+    with fleet_run([*common, "--pace", "1", "--json"], tmp_path, tag="viewer-kill") as fr:
+        fr.wait_ready()
+        viewer = fr.group.start(FLEET + ["viewer", "--run", fr.run_id, "--port", str(free_port())],
+                                log=tmp_path / "viewer.log")
+        with zenoh_client(fr.endpoint) as s:
+            live = LiveSet(s, run=fr.run_id)
+            w = Watch(s, fr.run_id)
+            wait_until(lambda: any(r == "viewer" for r, _ in live.snapshot()), timeout=START_S,
+                       what="the viewer's liveliness token")
+            k_kill = w.newest_step(1)
+            viewer.send_signal(signal.SIGKILL)
+            wait_until(lambda: not any(r == "viewer" for r, _ in live.snapshot()), timeout=30,
+                       what="the viewer's token to go")
+        rc = fr.wait()
+    assert rc == 0, fr.diagnostics()
+    assert k_kill < t_end * 100 - 1, "the viewer was killed before the run's end"
+    own = fr.json()
+    keys_ = ("rms_consensus_error", "rms_shape_error", "rms_observation_error", "peak_tau", "control_energy",
+             "total_variation", "convergence_time", "diverged", "sim_s")
+    assert {k: own[k] for k in keys_} == {k: sim_m[k] for k in keys_}
+    assert own["dead_agents"] == [] and own["departures"] == []
 
 
 @pytest.mark.parametrize(("role", "mode"), [("plant", "lockstep"), ("netem", "realtime"), ("router", "lockstep"),
