@@ -598,15 +598,47 @@ def _crash_row(task: dict, error: str) -> dict:
     return _finish_row(row, None, None, time.perf_counter(), task["engine"])
 
 
+class _sigint_noted:
+    """SIGINT raises KeyboardInterrupt as usual, and is noted (``hit``) for the duration of the block
+    (main thread only): a Ctrl-C that lands in code that turns it into another error is still a
+    Ctrl-C (seen in a proof run: numba's unboxing of a `np.random.Generator` reads its bit
+    generator's ``ctypes``, and the interrupt there came back as "AttributeError: 'PCG64' object
+    has no attribute 'ctypes'", a crashed row, and the sweep went on to exit 0)."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.old = None
+        self.hit = False
+        if threading.current_thread() is threading.main_thread():
+            def note(signum, frame):  # noqa: ARG001
+                self.hit = True
+                raise KeyboardInterrupt
+
+            self.old = signal.signal(signal.SIGINT, note)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self.old is not None:
+            signal.signal(signal.SIGINT, self.old)
+        return False
+
+
 def _run_serial(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None]) -> None:
-    for t in tasks:
-        try:
-            row = fn(t)
-        except Exception as exc:  # noqa: BLE001
-            if _is_interrupt(exc):
-                raise KeyboardInterrupt from exc
-            row = _crash_row(t, _error_text(exc))
-        emit(t, row)
+    with _sigint_noted() as sig:
+        for t in tasks:
+            try:
+                row = fn(t)
+            except Exception as exc:  # noqa: BLE001
+                if sig.hit or _is_interrupt(exc):
+                    raise KeyboardInterrupt from exc
+                row = _crash_row(t, _error_text(exc))
+            if sig.hit:  # a Ctrl-C that the task turned into an error row: not a whole row
+                raise KeyboardInterrupt
+            emit(t, row)
 
 
 def _pool(workers: int):
@@ -626,6 +658,7 @@ def _run_pool(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None],
     suspects: list[dict] = []
     ex = _pool(jobs)
     inflight: dict = {}
+    sig = _sigint_noted().__enter__()
     try:
         while queue or inflight:
             while queue and len(inflight) < window:
@@ -643,6 +676,8 @@ def _run_pool(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None],
                     continue
                 except Exception as exc:  # noqa: BLE001 - fn raised: a crashed row
                     row = _crash_row(t, _error_text(exc))
+                if sig.hit:  # (a worker's row from a Ctrl-C sent to the process group)
+                    raise KeyboardInterrupt
                 emit(t, row)
             if broken:
                 suspects.extend(inflight.values())
@@ -653,6 +688,7 @@ def _run_pool(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None],
                 suspects.clear()
                 ex = _pool(jobs)
     finally:
+        sig.__exit__(None, None, None)
         ex.shutdown(wait=False, cancel_futures=True)
 
 

@@ -380,3 +380,34 @@ def _with_t_end(argv: list[str], t_end: str) -> list[str]:
     argv = list(argv)
     argv[argv.index("--t-end") + 1] = t_end
     return argv
+
+
+@pytest.mark.parametrize("how", ["raises", "returns_a_crash_row"])
+def test_a_ctrl_c_turned_into_another_error_still_interrupts(how):
+    """A SIGINT that lands where compiled code turns it into another error (a proof run: numba's
+    unboxing of a Generator gave "AttributeError: 'PCG64' object has no attribute 'ctypes'", no
+    KeyboardInterrupt chained) interrupts the serial sweep: no row for that task, none after it."""
+    import os
+    import signal
+
+    emitted = []
+
+    def fn(task):
+        if task["id"] != "b":
+            return {"task": task["id"], "status": "ok"}
+        hit = False
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs at the next bytecode boundary
+                pass
+        except KeyboardInterrupt:
+            hit = True
+        assert hit
+        if how == "raises":
+            raise AttributeError("'numpy.random._pcg64.PCG64' object has no attribute 'ctypes'")
+        return {"task": task["id"], "status": "crashed"}
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep._run_serial([{"id": "a"}, {"id": "b"}, {"id": "c"}], fn, lambda t, row: emitted.append(row["task"]))
+    assert emitted == ["a"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

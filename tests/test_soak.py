@@ -1,0 +1,34 @@
+"""The soak (issue 10): 16 realtime agents at 100 Hz for 60 s, 20 % loss on every link, one agent
+restarted by the fault schedule at 20 s. No crash, the restarted agent back, no divergence, no
+message dropped as malformed by any node, and no process's memory growing over the second half of
+the run (`benchmarks/soak.py`: `check`, the bound RSS_GROWTH_MIB + RSS_GROWTH_FRAC x RSS).
+
+A machine of this kind runs 16 realtime agents behind real time (issue 14), so the run is allowed to
+slip (--allow-slip): the soak asks whether anything crashes, leaks or loses messages, not whether
+the deadlines are kept. It takes about 5 minutes, so it is marked ``soak`` and left out of
+``./scripts/test``'s default selection (the 15-minute suite); CI runs it after the suite
+(``./scripts/test -m soak``)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from soak import check, run_soak  # noqa: E402
+
+pytestmark = [pytest.mark.soak, pytest.mark.slow, pytest.mark.timeout(1800)]
+
+
+def test_soak_16_agents_60s_loss_and_a_restart(tmp_path):
+    fig = run_soak(agents=16, t_end=60.0, rate=100.0, loss=20.0, restart_at=20.0, tmp=tmp_path)
+    rep = fig["report"]
+    growth = sorted(((end - half, role) for role, half, end in fig["growth"].values()), reverse=True)[:3]
+    print(f"\nsoak: exit {fig['rc']}, departures {rep.get('departures')}, realtime factor "
+          f"{rep.get('realtime_factor')}, dropped {rep.get('dropped_messages')}, largest RSS growth over the "
+          f"second half {[(r, round(g, 1)) for g, r in growth]} MiB")
+    assert len(fig["growth"]) >= 16 + 3, f"RSS series of {len(fig['growth'])} processes only"
+    bad = check(fig)
+    assert not bad, bad
