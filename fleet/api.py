@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
@@ -62,7 +63,7 @@ class SimulationResult:
 OPTIONS = {
     "controller": "--controller", "case": "--case", "reference": "--reference", "t_end": "--t-end",
     "control_rate": "--control-rate", "seed": "--seed", "netem": "--netem", "stale": "--stale",
-    "input_delay": "--input-delay",
+    "input_delay": "--input-delay", "fault": "--fault",
 }
 
 
@@ -106,6 +107,7 @@ def simulate(
     netem: str | None = None,
     stale: Literal["hold", "predict", "drop"] | None = None,
     input_delay: int | None = None,
+    fault: Sequence[str] | None = None,
 ) -> SimulationResult:
     """Run a scenario in the single-process engine, as `fleet sim` does; keyword arguments only.
 
@@ -129,6 +131,10 @@ def simulate(
         computed at t_k acts on the plant from t_{k+d}; None = the scenario's ``rates.input_delay``
         (``--input-delay``).
 
+    fault: entries added to the scenario's fault schedule, each "AT TARGET WORDS" as ``--fault``
+        takes them: "5 agent3 restart down=1" (at 5 s, restart agent 3, back 1 s later),
+        "2.5 2<->3 cut", "9 all clear"; None = the scenario's [[faults]] only (``--fault``).
+
     Returns a `SimulationResult` (t, eta, nu, tau, metrics, the engine's result, the run).
     Raises `fleet.scenario.ScenarioError` for a bad option, the message starting with its name
     (e.g. ``t_end: expected a finite number of seconds > 0, got '-1'``), or a bad scenario file.
@@ -150,6 +156,10 @@ def simulate(
              "input_delay": input_delay}
     for name, value in given.items():
         setattr(args, name, _checked(parser, name, value))
+    if fault is not None:
+        if isinstance(fault, str) or not all(isinstance(f, str) for f in fault):
+            raise ScenarioError(f"fault: expected a sequence of strings, got {fault!r}")
+        args.fault = list(fault)
     try:
         run = run_spec_from_args(args)
     except ScenarioError as exc:
@@ -168,6 +178,6 @@ def _renamed(exc: ScenarioError) -> ScenarioError:
     """A ScenarioError of the command line's option (``--t-end: ...``) named by keyword (``t_end: ...``)."""
     text = str(exc)
     for name, opt in OPTIONS.items():
-        if text.startswith(opt + ":"):
+        if text.startswith((opt + ":", opt + " ")):
             return ScenarioError(name + text[len(opt):])
     return exc

@@ -334,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
                       ("--input-delay", args.input_delay)):
         if val is not None:
             common += [flag, str(val)]
+    for text in args.fault or ():  # every node sees the same schedule (plant: outages; netem: link faults)
+        common += ["--fault", text]
     if args.mode == "lockstep":  # see LOCKSTEP_LEASE_MS
         common += ["--lease-ms", str(LOCKSTEP_LEASE_MS)]
     if args.forever:

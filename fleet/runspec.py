@@ -5,7 +5,7 @@ The "one run" level (see docs/architecture.md): used by the applications (`fleet
 
 - `add_run_options`: those options on an argparse parser (`fleet sim`, `fleet run`, every node);
 - `run_spec_from_args`: load the scenario and apply the run options (`--controller`, `--case`,
-  `--reference`, `--t-end`, `--control-rate`, `--seed`, `--stale`) -> `fleet.scenario.RunSpec`;
+  `--reference`, `--t-end`, `--control-rate`, `--seed`, `--stale`, `--fault`) -> `fleet.scenario.RunSpec`;
 - `netem_from_args`: the fleet link model (`NetemSpec`) of a run, the scenario's [netem] table or the
   `--netem` text that replaces it;
 - `engine_links` / `engine_stale`: what the single-process engine gets as ``links`` and ``stale``
@@ -13,6 +13,8 @@ The "one run" level (see docs/architecture.md): used by the applications (`fleet
 - `stale_from_run`: the scenario's [stale] table (after `--stale`) as a `StalePolicy`.
 - `run_engine`: `fleet sim`'s run in the engine (links, stale policy, simulate, metrics), shared by
   `fleet sim` and the Python API (`fleet.api.simulate`).
+- `run_info_of` / `run_spec_from_info`: a run as its plant describes it on the wire (`fleet.wire.RunInfo`:
+  the scenario's text and the resolved options) and the RunSpec rebuilt from that description.
 
 ``args`` is anything with the attributes `add_run_options` gives (an argparse Namespace).
 The heavy imports stay inside the functions: every node process imports this module at start.
@@ -43,6 +45,9 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--netem", default=None, metavar="SPEC",
                    help='tc-netem-like words for all links ("delay 50ms loss 10%%") or per link ("2->3: loss 100%%"); '
                         "replaces the scenario's [netem] table")
+    p.add_argument("--fault", action="append", default=None, metavar="'AT TARGET WORDS'",
+                   help="add an entry to the scenario's fault schedule [[faults]] (repeatable): "
+                        "'5 agent3 restart down=1', '6 agent2 stop', '8 agent2 cont', '2.5 2<->3 cut', '9 all clear'")
     p.add_argument("--stale", default=None, choices=("hold", "predict", "drop"),
                    help="what an agent does with a neighbour pose older than [stale] timeout (default: the "
                         "scenario's [stale] policy; per_agent entries still apply)")
@@ -58,6 +63,10 @@ def run_spec_from_args(args):
             raise ScenarioError(f"--{name.replace('_', '-')}: expected a value, got '--'")
     # args.scenario: a file (the command line) or a loaded `Scenario` (fleet.api.simulate)
     sc = args.scenario if isinstance(args.scenario, Scenario) else load_scenario(args.scenario)
+    if getattr(args, "fault", None):  # --fault entries join the scenario's [[faults]]
+        from fleet.scenario import with_faults
+
+        sc = with_faults(sc, texts=args.fault)
     if getattr(args, "stale", None) is not None:  # --stale overrides [stale] policy for every node alike
         import dataclasses
 
@@ -145,3 +154,31 @@ def run_engine(run, spec, *, note=None):
     stale = engine_stale(run, links)
     res = simulate(run, links=links, stale=stale)
     return res, metrics_of(res, run)
+
+
+def run_info_of(*, run, text: str, source: str, args):
+    """The run's description for the wire (`fleet.wire.RunInfo`, the plant's ``keys.run_info`` answer):
+    the scenario's text and the resolved options of ``run`` (a RunSpec) with the node options ``args``
+    holds (--netem, --stale, --fault, --time-mode, --pace, --forever)."""
+    from fleet import wire
+
+    return wire.RunInfo(
+        scenario_text=text, scenario_source=str(source), controller=run.controller, case=run.case,
+        reference=run.reference, t_end=float(run.t_end), control_hz=float(run.control_hz), seed=int(run.seed),
+        input_delay=int(run.input_delay), netem=getattr(args, "netem", None) or None,
+        stale=getattr(args, "stale", None), faults=tuple(getattr(args, "fault", None) or ()),
+        mode=getattr(args, "time_mode", "lockstep"), pace=float(getattr(args, "pace", 0.0) or 0.0),
+        forever=bool(getattr(args, "forever", False)),
+    )
+
+
+def run_spec_from_info(info):
+    """The RunSpec a `fleet.wire.RunInfo` describes: its scenario text parsed and its options applied
+    as `run_spec_from_args` applies a node's (ScenarioError, the field named, if it is unusable)."""
+    from fleet.scenario import parse_scenario
+
+    sc = parse_scenario(info.scenario_text, source=info.scenario_source or "<the fleet's scenario>")
+    return run_spec_from_args(argparse.Namespace(
+        scenario=sc, controller=info.controller, case=info.case, reference=info.reference, t_end=info.t_end,
+        control_rate=info.control_hz, seed=info.seed, input_delay=info.input_delay, stale=info.stale,
+        fault=list(info.faults) or None))

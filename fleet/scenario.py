@@ -518,32 +518,83 @@ def parse_scenario(text: str, *, source: str = "<scenario>") -> Scenario:
 def _check_faults(sc: Scenario) -> None:
     """Each [[faults]] entry: a finite time within the run's reach, exactly one of link/node, a
     link spec that parses (the bad word named) and names vessels of this fleet, a known action."""
-    src, n = sc.source, sc.n
     for k, ft in enumerate(sc.file.faults):
-        where = f"faults[{k}]"
-        if not (math.isfinite(ft.at) and ft.at >= 0):
-            raise _err(src, f"{where}.at", f"must be a finite time >= 0 s, not {ft.at}")
-        if bool(ft.link) == bool(ft.node):
-            raise _err(src, where, "give either link (with netem) or node (with action)")
-        if ft.link:
-            if not ft.netem.strip():
-                raise _err(src, f"{where}.netem", 'the link change, e.g. "cut", "clear" or "loss 30%"')
-            try:
-                from netem.spec import parse_netem_spec
+        _check_fault(ft, n=sc.n, label=lambda field, k=k: f"{sc.source}: faults[{k}]{'.' + field if field else ''}")
 
-                parse_netem_spec(ft.update_text()).check_vessels(n_vessels=n)
-            except ValueError as exc:
-                raise _err(src, f"{where}", str(exc)) from None
-        else:
-            m = re.fullmatch(r"agent([0-9]+)", ft.node)
-            if m is None or not 1 <= int(m.group(1)) <= n:
-                raise _err(src, f"{where}.node", f'"agent<i>" with i in 1..{n}, not {ft.node!r}')
-            if ft.action not in FAULT_ACTIONS:
-                raise _err(src, f"{where}.action", f"one of {', '.join(FAULT_ACTIONS)}, not {ft.action!r}")
-            if not (math.isfinite(ft.down) and ft.down >= 0):
-                raise _err(src, f"{where}.down", f"must be a finite downtime >= 0 s, not {ft.down}")
-            if ft.down != DEFAULT_RESTART_DOWN_S and ft.action != "restart":
-                raise _err(src, f"{where}.down", f"is a restart's downtime; action {ft.action!r} takes none")
+
+def _check_fault(ft: Fault, *, n: int, label) -> None:
+    """One fault entry; label(field) names it in the error ("" = the entry itself)."""
+    if not (math.isfinite(ft.at) and ft.at >= 0):
+        raise ScenarioError(f"{label('at')}: must be a finite time >= 0 s, not {ft.at}")
+    if bool(ft.link) == bool(ft.node):
+        raise ScenarioError(f"{label('')}: give either link (with netem) or node (with action)")
+    if ft.link:
+        if not ft.netem.strip():
+            raise ScenarioError(f"{label('netem')}: the link change, e.g. \"cut\", \"clear\" or \"loss 30%\"")
+        try:
+            from netem.spec import parse_netem_spec
+
+            parse_netem_spec(ft.update_text()).check_vessels(n_vessels=n)
+        except ValueError as exc:
+            raise ScenarioError(f"{label('')}: {exc}") from None
+    else:
+        m = re.fullmatch(r"agent([0-9]+)", ft.node)
+        if m is None or not 1 <= int(m.group(1)) <= n:
+            raise ScenarioError(f"{label('node')}: \"agent<i>\" with i in 1..{n}, not {ft.node!r}")
+        if ft.action not in FAULT_ACTIONS:
+            raise ScenarioError(f"{label('action')}: one of {', '.join(FAULT_ACTIONS)}, not {ft.action!r}")
+        if not (math.isfinite(ft.down) and ft.down >= 0):
+            raise ScenarioError(f"{label('down')}: must be a finite downtime >= 0 s, not {ft.down}")
+        if ft.down != DEFAULT_RESTART_DOWN_S and ft.action != "restart":
+            raise ScenarioError(f"{label('down')}: is a restart's downtime; action {ft.action!r} takes none")
+
+
+FAULT_TEXT_HELP = ('"AT TARGET WORDS": AT simulated s; TARGET agent<i> with WORDS kill | stop | cont | '
+                   'restart [down=S], or a link i->j, i<->j or all with WORDS the words of `fleet netem set` '
+                   '(cut, clear, "loss 30%%", ...); e.g. "5 agent3 restart down=1", "2.5 2<->3 cut"')
+
+
+def fault_from_text(text: str) -> Fault:
+    """A fault schedule entry from the command line (``--fault``, FAULT_TEXT_HELP); ScenarioError
+    naming the text when it does not parse (the entry is checked against a fleet by `with_faults`)."""
+    words = text.split()
+    where = f"--fault {text!r}"
+    if len(words) < 3:
+        raise ScenarioError(f"{where}: expected {FAULT_TEXT_HELP}")
+    at_txt = words[0][:-1] if words[0].endswith("s") else words[0]
+    try:
+        at = float(at_txt)
+    except ValueError:
+        raise ScenarioError(f"{where}: at: a time in s, not {words[0]!r}") from None
+    target, rest = words[1], words[2:]
+    if target.startswith("agent"):
+        down = DEFAULT_RESTART_DOWN_S
+        if len(rest) == 2 and rest[1].startswith("down="):
+            txt = rest[1][len("down="):]
+            try:
+                down = float(txt[:-1] if txt.endswith("s") else txt)
+            except ValueError:
+                raise ScenarioError(f"{where}: down: a downtime in s, not {txt!r}") from None
+        elif len(rest) != 1:
+            raise ScenarioError(f"{where}: after {target}: an action (kill, stop, cont, restart [down=S]), not "
+                                f"{' '.join(rest)!r}")
+        return Fault(at=at, node=target, action=rest[0], down=down)
+    return Fault(at=at, link=target, netem=" ".join(rest))
+
+
+def with_faults(sc: Scenario, *, texts) -> Scenario:
+    """The scenario with the command line's ``--fault`` entries added to its [[faults]] (each
+    checked as a scenario entry is, the error naming the --fault text)."""
+    if not texts:
+        return sc
+    import dataclasses
+
+    added = []
+    for text in texts:
+        ft = fault_from_text(text)
+        _check_fault(ft, n=sc.n, label=lambda field, text=text: f"--fault {text!r}{': ' + field if field else ''}")
+        added.append(ft)
+    return dataclasses.replace(sc, file=msgspec.structs.replace(sc.file, faults=[*sc.file.faults, *added]))
 
 
 def link_schedule(sc: Scenario) -> list[tuple[float, str]]:

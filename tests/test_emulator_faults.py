@@ -372,13 +372,15 @@ def test_scheduled_restart_lockstep_equals_engine(tmp_path):
     same schedule bit for bit (max abs difference 0.0 in eta, nu, tau), so two runs are identical
     to each other too. The restarted agent (fresh estimator) brings the true consensus error back
     below its value at the fault within 2 s of its return (measured: 0.84 s; the run is exact, so
-    that figure is the same on every machine)."""
+    that figure is the same on every machine). The engine takes the schedule from the scenario
+    file, the fleet from ``--fault``: the two forms are one schedule."""
     scen = tmp_path / "restart.toml"
     scen.write_text(PAPER.read_text() + RESTART_AT_5)
     common = ["--control-rate", "100", "--t-end", "30"]
     fleet_sim([scen, *common, "--trace", tmp_path / "sim.npz"], timeout=300)
-    rc, fr = run_to_end([str(scen), *common, "--json", "--trace", str(tmp_path / "run.npz")], tmp_path,
-                        tag="sched-restart")
+    # the fleet gets the same schedule from the command line (--fault, passed on to every node)
+    rc, fr = run_to_end([str(PAPER), *common, "--fault", "5 agent3 restart down=1", "--json", "--trace",
+                         str(tmp_path / "run.npz")], tmp_path, tag="sched-restart")
     assert rc == 0, fr.diagnostics()
     rep = fr.json()
     assert [(r["node"], r["exit_code"]) for r in rep["restarts"]] == [("agent3", -signal.SIGKILL)], rep["restarts"]

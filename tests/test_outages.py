@@ -11,7 +11,7 @@ import pytest
 
 from fleet.engine import simulate
 from fleet.outages import Outage, out_at, outages_of, step_at
-from fleet.scenario import ScenarioError, configure, parse_scenario
+from fleet.scenario import Fault, ScenarioError, configure, fault_from_text, parse_scenario, with_faults
 
 
 def _f(at, node, action, down=1.0):
@@ -97,3 +97,38 @@ def test_engine_with_outages_takes_the_stepwise_path_and_equals_it(paper_text):
     a, b = simulate(run), simulate(run, compiled=False)
     assert np.array_equal(a.tau, b.tau) and np.array_equal(a.eta, b.eta)
 
+
+
+@pytest.mark.parametrize(("text", "fault"), [
+    ("5 agent3 restart down=1", Fault(at=5.0, node="agent3", action="restart", down=1.0)),
+    ("5s agent3 restart down=0.5s", Fault(at=5.0, node="agent3", action="restart", down=0.5)),
+    ("6 agent2 stop", Fault(at=6.0, node="agent2", action="stop")),
+    ("2.5 2<->3 cut", Fault(at=2.5, link="2<->3", netem="cut")),
+    ("9 all clear", Fault(at=9.0, link="all", netem="clear")),
+    ("1 2->3 loss 30% delay 20ms", Fault(at=1.0, link="2->3", netem="loss 30% delay 20ms")),
+])
+def test_fault_from_text(text, fault):
+    assert fault_from_text(text) == fault
+
+
+@pytest.mark.parametrize(("text", "named"), [
+    ("5 agent3", "expected"), ("x agent3 kill", "at: a time"), ("5 agent3 restart down=y", "down: a downtime"),
+    ("5 agent3 kill now", "after agent3"), ("5 agent9 kill", "node:"), ("5 agent3 explode", "action:"),
+    ("-1 agent3 kill", "at:"), ("5 agent3 kill down=2", "down:"), ("5 2->9 cut", "2->9"),
+    ("5 2->3 lose 5%", "unknown word 'lose'"),
+])
+def test_bad_fault_text_is_named(paper_text, text, named):
+    sc = parse_scenario(paper_text, source="p.toml")
+    with pytest.raises(ScenarioError) as exc:
+        with_faults(sc, texts=[text])
+    msg = str(exc.value)
+    assert msg.startswith(f"--fault {text!r}") and named in msg, msg
+
+
+def test_command_line_faults_are_the_scenario_schedule(paper_text):
+    """--fault entries and the same [[faults]] in the file make the same run, bit for bit."""
+    entry = '\n[[faults]]\nat = 0.5\nnode = "agent3"\naction = "restart"\ndown = 0.3\n'
+    a = simulate(_run(paper_text + entry, t_end=1.2))
+    sc = with_faults(parse_scenario(paper_text, source="p.toml"), texts=["0.5 agent3 restart down=0.3"])
+    b = simulate(configure(sc, control_hz=100.0, t_end=1.2))
+    assert np.array_equal(a.tau, b.tau) and np.array_equal(a.eta, b.eta)
