@@ -9,10 +9,11 @@ bit. Per agent i at sample k (period h):
   4. tau = Bbar^{-1} [v^d' - f_hat(nu) - K2 s], s = vartheta (BLC), z (LC), sat(z) (LSMC),
      where Psi(nu, tau) theta = f_hat(nu) + Bbar tau, i.e. f_hat = -(Cbar nu + Dbar nu + Gbar).
 
-State per agent (STATE_SIZE floats): see the *_SLICE constants. Gains per agent (GAIN_SIZE floats):
-[L (6), P (6), K1 (6), K2 (6), a, b, d, sat width, gain floor, law, dvd mode, dvd filter tau (s),
-tau_max (the vessel's own actuator limit, N / N m: the command is clipped to it, so the estimator's
-regressor uses the input the plant really applies)].
+State, gains and diagnostics per agent are named packed vectors (`agents.vectors`: STATE, GAINS,
+DIAG, one declaration per element with its unit and default); the compiled code indexes them by
+the offsets below (module constants, frozen by numba at compile time). The tables:
+
+{tables}
 """
 
 from __future__ import annotations
@@ -24,22 +25,36 @@ from agents.consensus import consensus_error, virtual_control
 from agents.estimator import estimator_step
 from agents.regressor import regressor_rows
 from agents.shunting import sat, shunting_step
+from agents.vectors import DIAG, GAINS, STATE
+
+__doc__ = (__doc__ or "").replace("{tables}", "\n\n".join(v.table() for v in (GAINS, STATE, DIAG)))
 
 LAWS = {"blc": 0, "lc": 1, "lsmc": 2}
 DVD_MODES = {"analytic": 0, "filtered": 1}
 
-VHAT = slice(0, 6)
-THETA = slice(6, 30)
-VARTHETA = slice(30, 36)
-PREV_NU = slice(36, 42)
-PREV_TAU = slice(42, 48)
-STARTED = 48
-PREV_VD = slice(49, 55)
-DVD_FILT = slice(55, 61)
-STATE_SIZE = 61
-GAIN_SIZE = 33
+# gains: offsets of the entries of GAINS (agents.vectors)
+G_L, G_P, G_K1, G_K2 = (GAINS.offset(n) for n in ("L", "P", "K1", "K2"))
+G_SHUNT_A, G_SHUNT_B, G_SHUNT_D = (GAINS.offset(n) for n in ("shunt_a", "shunt_b", "shunt_d"))
+G_SAT, G_FLOOR, G_LAW = GAINS.offset("sat_width"), GAINS.offset("gain_floor"), GAINS.offset("law")
+G_DVD, G_DVD_TAU, G_TAU_MAX = GAINS.offset("dvd"), GAINS.offset("dvd_tau"), GAINS.offset("tau_max")
+# state: offsets of the entries of STATE
+S_VHAT, S_THETA, S_VARTHETA = STATE.offset("v_hat"), STATE.offset("theta"), STATE.offset("vartheta")
+S_PREV_NU, S_PREV_TAU, STARTED = STATE.offset("prev_nu"), STATE.offset("prev_tau"), STATE.offset("started")
+S_PREV_VD, S_DVD_FILT = STATE.offset("prev_vd"), STATE.offset("dvd_filt")
+# diagnostics: offsets of the entries of DIAG
+D_E, D_Z, D_VD = DIAG.offset("e"), DIAG.offset("z"), DIAG.offset("vd")
+
+VHAT = STATE.slice("v_hat")
+THETA = STATE.slice("theta")
+VARTHETA = STATE.slice("vartheta")
+PREV_NU = STATE.slice("prev_nu")
+PREV_TAU = STATE.slice("prev_tau")
+PREV_VD = STATE.slice("prev_vd")
+DVD_FILT = STATE.slice("dvd_filt")
+STATE_SIZE = STATE.size
+GAIN_SIZE = GAINS.size
 #: per-agent diagnostics returned by controller_step: e (6), z (6), v^d (6)
-DIAG_SIZE = 18
+DIAG_SIZE = DIAG.size
 
 
 def pack_gains(
@@ -49,37 +64,25 @@ def pack_gains(
     k1: np.ndarray,
     k2: np.ndarray,
     law: str,
-    shunt_a: float = 10.0,
-    shunt_b: float = 50.0,
-    shunt_d: float = 50.0,
-    sat_width: float = 1.0,
-    gain_floor: float = 0.002,
+    shunt_a: float = GAINS.default("shunt_a"),
+    shunt_b: float = GAINS.default("shunt_b"),
+    shunt_d: float = GAINS.default("shunt_d"),
+    sat_width: float = GAINS.default("sat_width"),
+    gain_floor: float = GAINS.default("gain_floor"),
     dvd: str = "analytic",
-    dvd_tau: float = 0.01,
-    tau_max: float = float("inf"),
+    dvd_tau: float = GAINS.default("dvd_tau"),
+    tau_max: float = GAINS.default("tau_max"),
 ) -> np.ndarray:
-    """One agent's gain row (GAIN_SIZE,). Units: L (1/s), P (-), K1 (1/s), K2 (1/s^2 or per unit of s),
-    shunting a (1/s), b and d (bounds), sat width (m/s), floor (1/kg), dvd_tau (s)."""
-    g = np.zeros(GAIN_SIZE)
-    g[0:6] = l_gain
-    g[6:12] = p_gain
-    g[12:18] = k1
-    g[18:24] = k2
-    g[24], g[25], g[26] = shunt_a, shunt_b, shunt_d
-    g[27] = sat_width
-    g[28] = gain_floor
-    g[29] = LAWS[law]
-    g[30] = DVD_MODES[dvd]
-    g[31] = dvd_tau
-    g[32] = tau_max
-    return g
+    """One agent's gain row (GAIN_SIZE,), `GAINS.pack` with the law and v^d' mode by name. Units
+    and defaults: the GAINS table (module docstring)."""
+    return GAINS.pack(L=l_gain, P=p_gain, K1=k1, K2=k2, law=LAWS[law], shunt_a=shunt_a, shunt_b=shunt_b,
+                      shunt_d=shunt_d, sat_width=sat_width, gain_floor=gain_floor, dvd=DVD_MODES[dvd],
+                      dvd_tau=dvd_tau, tau_max=tau_max)
 
 
 def initial_state(*, theta0: np.ndarray) -> np.ndarray:
     """One agent's state row before its first sample (v_hat is set from the first measurement)."""
-    s = np.zeros(STATE_SIZE)
-    s[THETA] = theta0
-    return s
+    return STATE.pack(theta=theta0)
 
 
 @njit(cache=True)
@@ -105,60 +108,62 @@ def agent_step(
     Returns (new_state, tau (6,) N / N m, diag (DIAG_SIZE,)).
     """
     s = state.copy()
-    l_gain = gains[0:6]
-    p_gain = gains[6:12]
-    k1 = gains[12:18]
-    k2 = gains[18:24]
-    law = int(gains[29])
+    l_gain = gains[G_L:G_L + 6]
+    p_gain = gains[G_P:G_P + 6]
+    k1 = gains[G_K1:G_K1 + 6]
+    k2 = gains[G_K2:G_K2 + 6]
+    law = int(gains[G_LAW])
     # 1. estimator over the last sample
     if s[STARTED] == 0.0:
-        s[0:6] = nu
+        s[S_VHAT:S_VHAT + 6] = nu
     else:
-        phi_prev = regressor_rows(s[36:42], s[42:48])
-        vh, th = estimator_step(s[0:6], s[6:30], phi_prev, nu, l_gain, p_gain, h, gains[28])
-        s[0:6] = vh
-        s[6:30] = th
-    theta = s[6:30]
+        phi_prev = regressor_rows(s[S_PREV_NU:S_PREV_NU + 6], s[S_PREV_TAU:S_PREV_TAU + 6])
+        vh, th = estimator_step(s[S_VHAT:S_VHAT + 6], s[S_THETA:S_THETA + 24], phi_prev, nu, l_gain, p_gain, h,
+                                gains[G_FLOOR])
+        s[S_VHAT:S_VHAT + 6] = vh
+        s[S_THETA:S_THETA + 24] = th
+    theta = s[S_THETA:S_THETA + 24]
     # 2. consensus error and virtual control
     e, e_dot = consensus_error(eta, nu, known_eta, known_nu, weights, delta, b_i, ref[0], ref[1])
     vd, vd_dot = virtual_control(eta, nu, e, e_dot, k1, ref[1], ref[2])
-    if gains[30] == 1.0:
+    if gains[G_DVD] == 1.0:
         if s[STARTED] == 0.0:
             raw = np.zeros(6)
-            s[55:61] = 0.0
+            s[S_DVD_FILT:S_DVD_FILT + 6] = 0.0
         else:
-            raw = (vd - s[49:55]) / h
-        alpha = h / (gains[31] + h)
-        s[55:61] = s[55:61] + alpha * (raw - s[55:61])
-        s[49:55] = vd
-        vd_dot = s[55:61].copy()
+            raw = (vd - s[S_PREV_VD:S_PREV_VD + 6]) / h
+        alpha = h / (gains[G_DVD_TAU] + h)
+        s[S_DVD_FILT:S_DVD_FILT + 6] = s[S_DVD_FILT:S_DVD_FILT + 6] + alpha * (raw - s[S_DVD_FILT:S_DVD_FILT + 6])
+        s[S_PREV_VD:S_PREV_VD + 6] = vd
+        vd_dot = s[S_DVD_FILT:S_DVD_FILT + 6].copy()
     # 3. auxiliary variable and robust term
     z = nu - vd
     if law == 0:
-        s[30:36] = shunting_step(s[30:36], z, gains[24], gains[25], gains[26], h)
-        rob = s[30:36]
+        s[S_VARTHETA:S_VARTHETA + 6] = shunting_step(s[S_VARTHETA:S_VARTHETA + 6], z, gains[G_SHUNT_A],
+                                                     gains[G_SHUNT_B], gains[G_SHUNT_D], h)
+        rob = s[S_VARTHETA:S_VARTHETA + 6]
     elif law == 1:
         rob = z
     else:
-        rob = sat(z, gains[27])
+        rob = sat(z, gains[G_SAT])
     # 4. certainty-equivalence control
     phi = regressor_rows(nu, np.zeros(6))
     tau = np.empty(6)
     for k in range(6):
         f_hat = theta[4 * k] * phi[k, 0] + theta[4 * k + 1] * phi[k, 1] + theta[4 * k + 2] * phi[k, 2]
         tau[k] = (vd_dot[k] - f_hat - k2[k] * rob[k]) / theta[4 * k + 3]
-        lim = gains[32]
+        lim = gains[G_TAU_MAX]
         if tau[k] > lim:
             tau[k] = lim
         elif tau[k] < -lim:
             tau[k] = -lim
-    s[36:42] = nu
-    s[42:48] = tau
+    s[S_PREV_NU:S_PREV_NU + 6] = nu
+    s[S_PREV_TAU:S_PREV_TAU + 6] = tau
     s[STARTED] = 1.0
-    diag = np.empty(18)
-    diag[0:6] = e
-    diag[6:12] = z
-    diag[12:18] = vd
+    diag = np.empty(DIAG_SIZE)
+    diag[D_E:D_E + 6] = e
+    diag[D_Z:D_Z + 6] = z
+    diag[D_VD:D_VD + 6] = vd
     return s, tau, diag
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from agents.controllers import agent_step, controller_step
+from agents.controllers import D_E, D_Z, S_THETA, S_VARTHETA, S_VHAT, agent_step, controller_step
 from agents.neighbours import NeighbourTable, StalePolicy
 from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all  # noqa: F401  (re-exported)
 from fleet.kinematics import eta_dot
@@ -139,19 +139,19 @@ def _run_loop(
                                          dlt[ptr[i]:ptr[i + 1]], b[i], ref[i], h)
             state[i] = s_i
             tau[i] = tau_i
-            rec_e[k, i] = d_i[0:6]
-            rec_z[k, i] = d_i[6:12]
+            rec_e[k, i] = d_i[D_E:D_E + 6]
+            rec_z[k, i] = d_i[D_Z:D_Z + 6]
         if ring > 1:  # input delay: act with the tau of sample k - d (zero before the first)
             tau_ring[k % ring] = tau
             tau = tau_ring[(k + 1) % ring].copy() if k + 1 >= ring else np.zeros((n, 6))
         rec_eta[k] = x[:, :6]
         rec_nu[k] = x[:, 6:]
         rec_tau[k] = tau
-        rec_vhat[k] = state[:, 0:6]
-        rec_vartheta[k] = state[:, 30:36]
+        rec_vhat[k] = state[:, S_VHAT:S_VHAT + 6]
+        rec_vartheta[k] = state[:, S_VARTHETA:S_VARTHETA + 6]
         rec_etad[k] = ref[:, 0]
         if record_theta:
-            rec_theta[k] = state[:, 6:30]
+            rec_theta[k] = state[:, S_THETA:S_THETA + 24]
         if check_divergence(x, tau, ref, DIVERGENCE_LIMIT):
             return k, x, state
         x = rk4_hold(t, x, saturate(tau, tau_max), h / substeps, substeps, m_diag, d_diag, restoring, dist, current)
@@ -329,13 +329,13 @@ def _run_stepwise(run, x, state, noises, traj, weights, b, rec, record_theta, li
         rec["eta"][k] = x[:, :6]
         rec["nu"][k] = x[:, 6:]
         rec["tau"][k] = tau
-        rec["e"][k] = diag[:, 0:6]
-        rec["z"][k] = diag[:, 6:12]
-        rec["v_hat"][k] = state[:, 0:6]
-        rec["vartheta"][k] = state[:, 30:36]
+        rec["e"][k] = diag[:, D_E:D_E + 6]
+        rec["z"][k] = diag[:, D_Z:D_Z + 6]
+        rec["v_hat"][k] = state[:, S_VHAT:S_VHAT + 6]
+        rec["vartheta"][k] = state[:, S_VARTHETA:S_VARTHETA + 6]
         rec["eta_d"][k] = ref[:, 0]
         if record_theta:
-            rec["theta"][k] = state[:, 6:30]
+            rec["theta"][k] = state[:, S_THETA:S_THETA + 24]
         if out:  # (as the plant records an agent that sent no Control: v_hat NaN)
             for name in ("v_hat", "vartheta", "theta") if record_theta else ("v_hat", "vartheta"):
                 rec[name][k, out] = np.nan

@@ -21,6 +21,7 @@ import msgspec
 import numpy as np
 
 from agents.controllers import initial_state, pack_gains
+from agents.vectors import GAINS
 from fleet.formation import is_connected, laplacian, slot_offsets, undirected_edges
 from fleet.reference import Trajectory
 from plant.params import FleetPlantArrays, VesselParams
@@ -175,14 +176,16 @@ class EstimatorTable(_S, kw_only=True):
 
 
 class ControllerTable(_S, kw_only=True):
+    """[controller.<law>]: the gains a scenario sets; the defaults are `agents.vectors.GAINS`'."""
+
     K1: list[float]
     K2: list[float]
-    a: float = 10.0
-    b: float = 50.0
-    d: float = 50.0
-    sat_width: float = 1.0
+    a: float = GAINS.default("shunt_a")
+    b: float = GAINS.default("shunt_b")
+    d: float = GAINS.default("shunt_d")
+    sat_width: float = GAINS.default("sat_width")
     dvd: Literal["analytic", "filtered"] = "analytic"
-    dvd_tau: float = 0.01
+    dvd_tau: float = GAINS.default("dvd_tau")
 
 
 def _paper_gains() -> dict[str, ControllerTable]:
