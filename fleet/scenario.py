@@ -25,6 +25,7 @@ from agents.vectors import GAINS
 from fleet.formation import is_connected, laplacian, slot_offsets, undirected_edges
 from fleet.reference import Trajectory
 from plant.params import FleetPlantArrays, VesselParams
+from plant.vectors import DISTURBANCE
 
 from fleet.options import RATE_MAX_HZ, SEED_MAX
 
@@ -825,8 +826,7 @@ def configure(
     theta0 = np.full(24, e.theta0_other)
     theta0[3::4] = e.theta0_gain
     n = sc.n
-    dist = np.zeros(19)
-    dist[18] = 1.0
+    dist_table: dict = {}  # -> plant.vectors.DISTURBANCE (its defaults: none)
     current = np.zeros(3)
     sigma = np.zeros(12)
     cs = sc.file.cases.get(case)
@@ -836,10 +836,8 @@ def configure(
         if cs.disturbance is not None and cs.disturbance.kind != "none":
             dt = cs.disturbance
             if dt.kind in ("periodic", "constant"):
-                dist[0:6] = dt.amplitude if dt.kind == "periodic" else 0.0
-                dist[6:12] = dt.phase
-                dist[12:18] = dt.constant
-                dist[18] = dt.omega
+                dist_table = {"amplitude": dt.amplitude if dt.kind == "periodic" else 0.0, "phase": dt.phase,
+                              "constant": dt.constant, "omega": dt.omega}
             if dt.kind == "current":
                 current[:] = dt.current
         if cs.noise is not None:
@@ -856,6 +854,7 @@ def configure(
         scenario=sc, controller=controller, case=case, reference=ref, t_end=t_end, control_hz=chz, plant_hz=phz,
         seed=sc.file.seed if seed is None else int(seed),
         gains=gains, state0=np.repeat(initial_state(theta0=theta0)[None], n, axis=0),
-        plant=FleetPlantArrays.from_params(list(sc.vessels)), dist=dist, current=current, sigma=sigma,
+        plant=FleetPlantArrays.from_params(list(sc.vessels)), dist=DISTURBANCE.pack(**dist_table), current=current,
+        sigma=sigma,
         offsets=offsets, theta_star=np.array([v.theta_star for v in sc.vessels]), input_delay=delay,
     )

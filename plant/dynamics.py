@@ -15,6 +15,7 @@ import numpy as np
 from numba import njit
 
 from fleet.kinematics import eta_dot, rotation_zyx
+from plant.vectors import DIST_AMP, DIST_CONST, DIST_OMEGA, DIST_PHASE
 
 
 @njit(cache=True)
@@ -116,11 +117,12 @@ def fleet_xdot(
 ) -> np.ndarray:
     """x_dot for N vessels: x (N x 12) = [eta, nu]; tau (N x 6); per-vessel parameter rows.
 
-    dist packs the disturbance: [amplitude (6), phase (6), constant (6), omega] (19 values, fleet-wide).
+    dist packs the disturbance (`plant.vectors.DISTURBANCE`: amplitude, phase, constant, omega).
     """
     n = x.shape[0]
     out = np.empty_like(x)
-    d = disturbance(t, dist[0:6], dist[18], dist[6:12], dist[12:18])
+    d = disturbance(t, dist[DIST_AMP:DIST_AMP + 6], dist[DIST_OMEGA], dist[DIST_PHASE:DIST_PHASE + 6],
+                    dist[DIST_CONST:DIST_CONST + 6])
     for i in range(n):
         eta = x[i, :6]
         nu = x[i, 6:]

@@ -16,6 +16,7 @@ from numba import njit
 
 from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, rotation_zyx_entries
 from plant.dynamics import fleet_xdot, nu_dot
+from plant.vectors import DIST_AMP, DIST_CONST, DIST_OMEGA, DIST_PHASE
 
 
 @njit(cache=True)
@@ -39,16 +40,17 @@ def _dist_k(dist, k, wt):
 
     With amplitude +0 and a constant that is not -0 the result is the constant's (+0 for 0) whatever
     the sine, so the sine is skipped (the nominal case): the same bits as the array form."""
-    amp, c = dist[k], dist[12 + k]
-    if amp == 0.0 and math.copysign(1.0, amp) > 0.0 and math.copysign(1.0, c) > 0.0 and math.isfinite(wt + dist[6 + k]):
+    amp, c = dist[DIST_AMP + k], dist[DIST_CONST + k]
+    if (amp == 0.0 and math.copysign(1.0, amp) > 0.0 and math.copysign(1.0, c) > 0.0
+            and math.isfinite(wt + dist[DIST_PHASE + k])):
         return c + 0.0
-    return amp * np.sin(wt + dist[6 + k]) + c
+    return amp * np.sin(wt + dist[DIST_PHASE + k]) + c
 
 
 @njit(cache=True)
 def _xdot_into(t, y, tau, m_diag, d_diag, restoring, dist, current, out):
     """out = fleet_xdot(t, y, ...) without temporaries (same operations per element)."""
-    omega = dist[18]
+    omega = dist[DIST_OMEGA]
     plain_current = current[0] == 0.0 and current[1] == 0.0 and current[2] == 0.0
     d0 = _dist_k(dist, 0, omega * t)
     d1 = _dist_k(dist, 1, omega * t)

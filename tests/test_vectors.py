@@ -63,3 +63,20 @@ def test_the_docstring_shows_the_tables():
     for vec in (GAINS, STATE, DIAG):
         assert vec.table() in ctl.__doc__
     assert "| 29 | law | 1 | code | required |" in ctl.__doc__
+
+
+def test_disturbance_vector_is_what_the_plant_evaluates(paper_text):
+    """A case's [disturbance] packs by name, and plant.dynamics.disturbance of the named parts is
+    the formula amplitude sin(omega t + phase) + constant at a test time."""
+    from fleet.scenario import configure, parse_scenario
+    from plant.dynamics import disturbance
+    from plant.vectors import DISTURBANCE
+
+    run = configure(parse_scenario(paper_text, source="p.toml"), case="disturbance")
+    v = DISTURBANCE.view(run.dist)
+    assert DISTURBANCE.size == 19 and v["omega"] > 0 and np.any(v["amplitude"] != 0)
+    t = 0.37
+    want = v["amplitude"] * np.sin(v["omega"] * t + v["phase"]) + v["constant"]
+    assert np.array_equal(disturbance(t, v["amplitude"], v["omega"], v["phase"], v["constant"]), want)
+    nominal = configure(parse_scenario(paper_text, source="p.toml"))
+    assert np.array_equal(nominal.dist, DISTURBANCE.pack())  # no disturbance: the declared defaults
