@@ -20,6 +20,7 @@ Layout::
     fleet/<run>/netem/ack              netem -> viewer/cli       (wire.NetemAck)
     fleet/<run>/netem/stats            netem -> viewer           (wire.LinkStatsMsg)
     fleet/<run>/clock                  plant -> all              (wire.Clock)
+    fleet/<run>/info                   plant's queryable         (wire.RunInfo: scenario text + options)
     fleet/<run>/command                cli/viewer -> plant       (wire.Command)
     fleet/<run>/hello                  any node -> launcher      (wire.Hello / wire.Ready)
     fleet/<run>/alive/<role>/<ident>   liveliness tokens
@@ -44,6 +45,7 @@ __all__ = [
     "netem_ack",
     "link_stats",
     "clock",
+    "run_info",
     "command",
     "hello",
     "liveliness",
@@ -151,6 +153,11 @@ def link_stats(*, run: str) -> str:
 def clock(*, run: str) -> str:
     """``fleet/<run>/clock``: the plant's sim clock."""
     return f"{run_prefix(run=run)}/clock"
+
+
+def run_info(*, run: str) -> str:
+    """``fleet/<run>/info``: the run's description (scenario text and options), a queryable of the plant."""
+    return f"{run_prefix(run=run)}/info"
 
 
 def membership(*, run: str) -> str:

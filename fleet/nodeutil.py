@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from fleet import keys
+from fleet import keys, wire
 from fleet.session import add_zenoh_args
 
 
@@ -222,3 +222,35 @@ def wait_matching(publishers, *, timeout: float, stop: StopFlag | None = None) -
             return False
         time.sleep(0.005)
     return False
+
+
+#: how long `fleet viewer` / `fleet record` ask for the run's description before they go on without it
+RUN_INFO_TIMEOUT_S = 3.0
+
+
+def fetch_run_info(session, *, run: str, timeout: float, stop: StopFlag | None = None,
+                   decoder: wire.Decoder | None = None) -> wire.RunInfo | None:
+    """The run's description from its plant (``keys.run_info`` queryable, a `wire.RunInfo`), asked
+    again every ~0.2 s (a plant that is starting answers later) until ``timeout`` s have passed or
+    ``stop`` is set: None then. A malformed answer is dropped and counted by ``decoder`` (made here
+    when not given), as every decoder drops a malformed message; a failing query is no answer."""
+    dec = decoder if decoder is not None else wire.Decoder(wire.RunInfo)
+    key = keys.run_info(run=run)
+    deadline = time.monotonic() + max(0.0, timeout)
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            for reply in session.get(key, timeout=max(0.05, min(1.0, left))):
+                if reply.ok is not None:
+                    info = dec.decode(reply.ok.payload)
+                    if info is not None:
+                        return info
+        except zenoh.ZError:
+            pass
+        left = deadline - time.monotonic()
+        if left <= 0 or (stop is not None and stop.is_set()):
+            return None
+        if stop is not None:
+            stop.wait(min(0.2, left))
+        else:
+            time.sleep(min(0.2, left))

@@ -8,6 +8,12 @@ by fleet.recording: the plant's states and the agents' inputs as /vessel/<i>/tru
 scene (FrameTransform, SceneEntity) once every vessel's state of a step is in, and every other message
 as received under /raw/... .
 
+The run (the scenario's text and the resolved options, kept in the file for `fleet report`): from
+``--scenario FILE`` and the options given, else from the fleet's plant (``keys.run_info``, a
+`wire.RunInfo`), asked once the subscribers are declared (what arrives meanwhile waits in the inbox);
+``--wait S`` also waits for a router that is not up yet, so a recorder started before the fleet
+records it from its first step.
+
 SIGTERM or SIGINT: the node writes what it has received and finalises the file (exit 0). After
 SIGKILL the file is readable (`fleet report --partial`) up to its last complete chunk: a chunk is
 closed every FLUSH_S (1 s) of wall time or CHUNK_BYTES of records, whichever comes first.
@@ -24,10 +30,12 @@ malformed messages dropped per reason.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import queue
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -231,7 +239,13 @@ def parser() -> argparse.ArgumentParser:
                    help="the recording to write (replaced if it exists); may be left out with --foxglove (live only)")
     p.add_argument("--run", type=run_id, default="default", help="run id: record fleet/<run>/**")
     p.add_argument("--scenario", default=None, metavar="FILE",
-                   help="the fleet's scenario: kept in the file, so that fleet report can compute metrics")
+                   help="the fleet's scenario, kept in the file so that fleet report can compute metrics (default: "
+                        "the scenario and the run options as the fleet's plant describes them, fleet/<run>/info; "
+                        "the options below are then the fleet's own)")
+    p.add_argument("--wait", type=positive_seconds, default=None, metavar="S",
+                   help="wait up to S s for the fleet's router and its plant (a recorder started before the fleet, "
+                        "so that it records from the first step; default: the router must be up, and the plant "
+                        "is asked for the run for 3 s)")
     p.add_argument("--controller", default="blc", choices=("blc", "lc", "lsmc"))
     p.add_argument("--case", default="nominal", choices=("nominal", "disturbance", "noise"))
     p.add_argument("--reference", default=None, choices=("shared", "slots"))
@@ -254,15 +268,70 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _open_waiting(stack: contextlib.ExitStack, args: argparse.Namespace, *, stop) -> Any:
+    """The zenoh session (entered on ``stack``), or None with the reason printed. With ``--wait S`` a
+    router that is not up yet is tried again every 0.1 s for up to S s (a recorder started before the
+    fleet); without, the first failure is the answer."""
+    import zenoh
+
+    from fleet.session import config_from_args, open_session
+
+    deadline = time.monotonic() + (args.wait or 0.0)
+    note = bool(args.wait)
+    while True:
+        try:
+            return stack.enter_context(open_session(config_from_args(args)))
+        except zenoh.ZError as exc:
+            if stop or time.monotonic() >= deadline:
+                waited = f" within {args.wait:g} s" if args.wait else ""
+                print(f"fleet record: cannot reach the fleet's router{waited}: {exc}".split(" at /")[0], file=sys.stderr)
+                return None
+            if note:
+                print(f"fleet record: waiting up to {args.wait:g} s for the router ({' '.join(args.connect or [])})",
+                      file=sys.stderr, flush=True)
+                note = False
+            stop.wait(0.1)
+
+
+def ask_fleet(session: Any, *, run_id: str, timeout: float, stop: Any = None) -> tuple[Any, str, dict, str] | None:
+    """What the fleet's plant says the run is (`fleet.nodeutil.fetch_run_info`): (RunSpec, scenario
+    text, the options as `fleet.recording.options_of` gives them, the scenario's name on the plant's
+    host), or None with the reason printed (no plant answered within ``timeout`` s, or its description
+    is unusable): then the file holds the messages but no scenario, and `fleet report` refuses it."""
+    from fleet.nodeutil import fetch_run_info
+    from fleet.runspec import run_spec_from_info
+    from fleet.scenario import ScenarioError
+
+    info = fetch_run_info(session, run=run_id, timeout=timeout, stop=stop)
+    if info is None:
+        if not stop:
+            print(f"fleet record: no plant of run {run_id} answered on {keys.run_info(run=run_id)} within "
+                  f"{timeout:g} s: recording without the run's scenario (fleet report needs it: pass --scenario "
+                  "FILE, or start the recorder before the fleet with --wait S)", file=sys.stderr, flush=True)
+        return None
+    try:
+        run = run_spec_from_info(info)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet record: the fleet's run description is unusable ({exc}): recording without it",
+              file=sys.stderr, flush=True)
+        return None
+    opts = options_of(run, netem=info.netem, mode=info.mode)
+    opts["stale"] = info.stale
+    if info.faults:
+        opts["fault"] = list(info.faults)
+    print(f"fleet record: run {run_id}: {info.scenario_source or 'its scenario'} ({run.n} vessels, {run.controller}, "
+          f"{run.case}, {info.mode}), as its plant describes it", file=sys.stderr, flush=True)
+    return run, info.scenario_text, opts, info.scenario_source
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = parser()
     args = ap.parse_args(argv)
     if args.file is None and args.foxglove is None:
         ap.error("give FILE.mcap, --foxglove PORT, or both")
-    from fleet.nodeutil import StopFlag
+    from fleet.nodeutil import RUN_INFO_TIMEOUT_S, StopFlag
     from fleet.scenario import ScenarioError, configure, parse_scenario, read_scenario_text
-    from fleet.session import config_from_args, open_session
 
     stop = StopFlag()
     run = None
@@ -279,16 +348,21 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     opts = options_of(run, netem=args.netem, mode=args.time_mode) if run is not None else {"mode": args.time_mode}
     opts["stale"] = args.stale
-    meta = run_meta(source="record", scenario_path=args.scenario, scenario_text=text, options=opts,
-                    argv=["fleet", "record", *argv], run_id=args.run)
-    n = run.n if run is not None else 64
-    try:
-        writer = RecordingWriter(None if args.file is None else Path(args.file), n=n, run_meta=meta, visual_hz=args.visual_hz,
-                                 live_port=args.foxglove)
-    except RecordingError as exc:
-        print(f"fleet record: {exc}", file=sys.stderr)
+    scenario_path = args.scenario
+
+    def open_writer() -> RecordingWriter | None:
+        meta = run_meta(source="record", scenario_path=scenario_path, scenario_text=text, options=opts,
+                        argv=["fleet", "record", *argv], run_id=args.run)
+        try:
+            return RecordingWriter(None if args.file is None else Path(args.file), n=run.n if run is not None else 64,
+                                   run_meta=meta, visual_hz=args.visual_hz, live_port=args.foxglove)
+        except RecordingError as exc:
+            print(f"fleet record: {exc}", file=sys.stderr)
+            return None
+
+    writer = open_writer() if run is not None else None  # given the run: the file is checked before anything
+    if run is not None and writer is None:
         return 1
-    rec = Recorder(writer, run_id=args.run, n=n, run=run)
     inbox = wire.FifoInbox()
     alive: queue.SimpleQueue[tuple[str, bool]] = queue.SimpleQueue()
 
@@ -297,11 +371,24 @@ def main(argv: list[str] | None = None) -> int:
 
         alive.put((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
-    try:
-        with open_session(config_from_args(args)) as s:
-            sub = s.declare_subscriber(keys.run_all(run=args.run), inbox)
-            lsub = s.liveliness().declare_subscriber(keys.all_liveliness(run=args.run), on_token, history=True)
-            s.liveliness().declare_token(keys.liveliness(run=args.run, role="logger", ident=args.ident))
+    with contextlib.ExitStack() as stack:
+        if writer is not None:
+            stack.callback(writer.close)  # (a no-op after the close below)
+        s = _open_waiting(stack, args, stop=stop)
+        if s is None:
+            return 0 if stop else 1
+        sub = s.declare_subscriber(keys.run_all(run=args.run), inbox)
+        lsub = s.liveliness().declare_subscriber(keys.all_liveliness(run=args.run), on_token, history=True)
+        s.liveliness().declare_token(keys.liveliness(run=args.run, role="logger", ident=args.ident))
+        if run is None:  # no --scenario: the fleet's plant tells what the run is (meanwhile the inbox fills)
+            asked = ask_fleet(s, run_id=args.run, timeout=args.wait or RUN_INFO_TIMEOUT_S, stop=stop)
+            if asked is not None:
+                run, text, opts, scenario_path = asked
+            writer = open_writer()
+            if writer is None:
+                return 1
+        rec = Recorder(writer, run_id=args.run, n=run.n if run is not None else 64, run=run)
+        try:
             live = f"; live in Foxglove at ws://127.0.0.1:{writer.live_port}" if writer.live_port else ""
             print(f"fleet record: recording run {args.run} to {args.file}{live}", file=sys.stderr, flush=True)
             next_flush = time.monotonic() + args.flush_s
@@ -326,9 +413,10 @@ def main(argv: list[str] | None = None) -> int:
             sub.undeclare()
             for k, p in inbox.drain():  # what arrived before the subscriber went
                 rec.on_message(k, p)
-    finally:
-        counts = rec.counts()
-        writer.close(result=_result(rec, args.plant_result), counts=counts)
+        finally:
+            counts = rec.counts()
+            s.close()  # the session first (as before: the file is finalised after it); idempotent
+            writer.close(result=_result(rec, args.plant_result), counts=counts)
     import resource
 
     lost = sum(c["missing"] for c in counts["per_step"].values())

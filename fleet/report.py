@@ -55,7 +55,8 @@ def run_of(rec: Recording) -> Any:
     meta = rec.run
     text = meta.get("scenario_text", "")
     if not text:
-        raise RecordingError(f"{rec.path}: the recording holds no scenario (record with --scenario FILE)")
+        raise RecordingError(f"{rec.path}: the recording holds no scenario (no plant of the run answered the "
+                             "recorder: record with --scenario FILE, or with --wait S before the fleet starts)")
     try:
         opts = json.loads(meta.get("options", "{}"))
         sc = parse_scenario(text, source=meta.get("scenario_path") or "<recorded scenario>")

@@ -71,6 +71,8 @@ __all__ = [
     "Clock",
     "Hello",
     "Ready",
+    "RunInfo",
+    "MAX_TEXT",
     "MESSAGE_TYPES",
     "encode",
     "vec",
@@ -95,6 +97,14 @@ VesselId = Annotated[int, msgspec.Meta(ge=1)]
 NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
 Step = Annotated[int, msgspec.Meta(ge=0)]
 LinkName = Annotated[str, msgspec.Meta(pattern=r"^[1-9][0-9]*->[1-9][0-9]*$")]
+#: longest text field of a message (characters): a scenario file is at most this many bytes
+#: (fleet.scenario.MAX_FILE_BYTES; tests/test_wire.py checks the two agree)
+MAX_TEXT = 1 << 20
+Text = Annotated[str, msgspec.Meta(max_length=MAX_TEXT)]
+#: a short name (a controller, a case, a file path)
+Name = Annotated[str, msgspec.Meta(max_length=4096)]
+PositiveFinite = Annotated[float, msgspec.Meta(gt=0.0, le=_MAX)]
+Seed = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 
 
 class Msg(msgspec.Struct, frozen=True, array_like=True, tag=True, kw_only=True):
@@ -311,6 +321,36 @@ class Ready(Msg, frozen=True, kw_only=True):
     t: Finite = 0.0
 
 
+class RunInfo(Msg, frozen=True, kw_only=True):
+    """What the run is (``keys.run_info``, the plant's queryable): the scenario's TOML text and the run's
+    resolved options, enough to rebuild the run exactly (`fleet.runspec.run_spec_from_info`), so that
+    `fleet viewer` and `fleet record` need no scenario file. ``controller`` and ``case`` are checked by
+    `fleet.scenario.configure` on the receiving side (the one list of names); ``netem`` and ``stale``
+    are the run's --netem/--stale options (None: the scenario's [netem]/[stale] tables), ``faults``
+    its --fault entries.
+    ``step``/``t``: 0 (a description of the run, not of a moment)."""
+
+    scenario_text: Text
+    scenario_source: Name = ""
+    """the scenario's file name on the plant's host (for messages only)"""
+    controller: Name
+    case: Name
+    reference: Literal["shared", "slots"]
+    t_end: PositiveFinite
+    control_hz: PositiveFinite
+    seed: Seed
+    input_delay: NonNegInt = 0
+    netem: Text | None = None
+    stale: Literal["hold", "predict", "drop"] | None = None
+    faults: Annotated[tuple[Name, ...], msgspec.Meta(max_length=10000)] = ()
+    """the run's --fault entries (added to the scenario's [[faults]])"""
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    pace: NonNegFinite = 0.0
+    forever: bool = False
+    step: Step = 0
+    t: Finite = 0.0
+
+
 MESSAGE_TYPES: tuple[type[Msg], ...] = (
     VesselState,
     Pose,
@@ -326,6 +366,7 @@ MESSAGE_TYPES: tuple[type[Msg], ...] = (
     Membership,
     Hello,
     Ready,
+    RunInfo,
 )
 
 _encoder = msgspec.msgpack.Encoder()

@@ -13,6 +13,7 @@ It records the run (true eta, nu, tau, v_hat at every control instant) and write
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import threading
@@ -25,8 +26,8 @@ from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, mea
 from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
 from fleet.outages import outages_of
 from fleet.reference import pack
-from fleet.runspec import run_spec_from_args
-from fleet.scenario import ScenarioError, node_faults
+from fleet.runspec import run_info_of, run_spec_from_args
+from fleet.scenario import ScenarioError, node_faults, parse_scenario, read_scenario_text
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise, draw_fleet
@@ -37,7 +38,7 @@ REALTIME_GRACE = 5.0
 
 
 class PlantNode:
-    def __init__(self, session, run, args, stop: StopFlag) -> None:
+    def __init__(self, session, run, args, stop: StopFlag, *, info: wire.RunInfo | None = None) -> None:
         self.s, self.run, self.args, self.stop = session, run, args, stop
         self.rid = args.run
         self.mode = args.time_mode
@@ -86,6 +87,11 @@ class PlantNode:
         self.form_latest: tuple[int, bytes] | None = None  # (version, payload)
         self.s.declare_subscriber(keys.formation(run=self.rid), self._on_formation)
         self.form_queryable = self.s.declare_queryable(keys.formation(run=self.rid), self._on_formation_query)
+        # what the run is (the scenario's text and the resolved options), for `fleet viewer`/`fleet record`
+        # without the scenario file (``keys.run_info`` queryable); encoded once
+        self.info_payload = wire.encode(info) if info is not None else None
+        if self.info_payload is not None:
+            self.info_queryable = self.s.declare_queryable(keys.run_info(run=self.rid), self._on_info_query)
 
     # ---- messages ---------------------------------------------------------------------------
     def _on_formation(self, sample) -> None:
@@ -102,6 +108,10 @@ class PlantNode:
             latest = self.form_latest
         if latest is not None:
             query.reply(keys.formation(run=self.rid), latest[1])
+
+    def _on_info_query(self, query) -> None:
+        """(zenoh thread) Reply with the run's description (wire.RunInfo, encoded at start)."""
+        query.reply(keys.run_info(run=self.rid), self.info_payload)
 
     def _drain(self, timeout: float) -> None:
         item = self.ctrl_in.get(timeout=timeout)
@@ -413,13 +423,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--result", default=None, metavar="FILE.npz", help="write the recorded run here at the end")
     args = p.parse_args(argv)
     stop = StopFlag()
-    try:
-        run = run_spec_from_args(args)
+    try:  # the file is read once: its text is what the run is, and what the plant tells who asks
+        text = read_scenario_text(args.scenario)
+        sc = parse_scenario(text, source=str(args.scenario))
+        run = run_spec_from_args(argparse.Namespace(**{**vars(args), "scenario": sc}))
+        info = run_info_of(run=run, text=text, source=str(args.scenario), args=args)
     except (ScenarioError, ValueError) as exc:
         print(f"fleet plant: {exc}", file=sys.stderr)
         return 2
     with open_session(config_from_args(args)) as s:
-        return PlantNode(s, run, args, stop).run_loop()
+        return PlantNode(s, run, args, stop, info=info).run_loop()
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ from fleet.wire import (
     Pose,
     PoseBundle,
     Ready,
+    RunInfo,
     Telemetry,
     VesselState,
 )
@@ -76,6 +77,10 @@ def _samples() -> list[wire.Msg]:
         Membership(step=7, t=0.07, members=(1, 2, 4), departures=(0, 1, 0)),
         Hello(role="agent", ident="3", pid=1234),
         Ready(role="agent", ident="3", step=0),
+        RunInfo(scenario_text="[graph]\nadjacency = [[0, 1], [1, 0]]\n", scenario_source="scenarios/x.toml",
+                controller="blc", case="noise", reference="slots", t_end=20.0, control_hz=100.0, seed=2**63 - 1,
+                input_delay=2, netem="delay 10ms", stale="predict", faults=("5 agent3 restart down=1",),
+                mode="lockstep", pace=1.0),
     ]
 
 
@@ -450,6 +455,12 @@ def test_keys_parse_and_validate():
         keys.pose_tx("r", 1)  # type: ignore[misc]  # keyword-only
 
 
+def test_run_info_key():
+    assert keys.run_info(run="demo") == "fleet/demo/info"
+    with pytest.raises(TypeError):
+        keys.run_info("demo")  # type: ignore[misc]  # keyword-only
+
+
 def test_keys_are_valid_zenoh_key_expressions():
     import zenoh
 
@@ -458,3 +469,65 @@ def test_keys_are_valid_zenoh_key_expressions():
         assert str(zenoh.KeyExpr(k)) == k
     assert zenoh.KeyExpr(keys.all_vessels(run="r", leaf="tx")).intersects(keys.pose_tx(run="r", vessel=9))
     assert not zenoh.KeyExpr(keys.run_all(run="a")).intersects(keys.pose_tx(run="b", vessel=1))
+
+
+# ------------------------------------------------------------------------------- RunInfo
+
+
+def _info(**kw) -> RunInfo:
+    base = dict(scenario_text="x = 1\n", controller="blc", case="nominal", reference="slots", t_end=3.0,
+                control_hz=100.0, seed=7)
+    return RunInfo(**{**base, **kw})
+
+
+def test_run_info_text_bound_is_the_scenario_files():
+    from fleet.scenario import MAX_FILE_BYTES
+
+    assert wire.MAX_TEXT == MAX_FILE_BYTES
+    big = "#" * (wire.MAX_TEXT - 1) + "\n"  # the largest scenario file passes
+    dec = Decoder(RunInfo)
+    assert dec.decode(wire.encode(_info(scenario_text=big))).scenario_text == big
+
+
+@pytest.mark.parametrize("bad, reason", [
+    (dict(scenario_text="#" * (wire.MAX_TEXT + 1)), "schema"),  # oversized
+    (dict(t_end=0.0), "schema"),
+    (dict(control_hz=-1.0), "schema"),
+    (dict(t_end=math.inf), "nonfinite"),
+    (dict(seed=-1), "schema"),
+    (dict(reference="diagonal"), "schema"),
+    (dict(mode="fast"), "schema"),
+    (dict(stale="forget"), "schema"),
+    (dict(controller="x" * 5000), "schema"),
+])
+def test_run_info_malformed_is_dropped_and_counted(bad, reason):
+    dec = Decoder(RunInfo)
+    assert dec.decode(wire.encode(_info(**bad))) is None
+    assert dec.dropped == 1 and dec.reasons[reason] == 1
+    for junk in (b"", b"\xc1", wire.encode(_info())[:-3], wire.encode(Hello(role="plant", ident="0"))):
+        assert dec.decode(junk) is None
+    assert dec.dropped == 5 and dec.decoded == 0
+
+
+def test_run_info_round_trips_the_run(tmp_path):
+    """run_info_of -> wire -> run_spec_from_info gives the run the nodes resolved (options included)."""
+    import argparse
+    from pathlib import Path
+
+    from fleet.runspec import run_info_of, run_spec_from_args, run_spec_from_info
+    from fleet.scenario import read_scenario_text
+
+    paper = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+    args = argparse.Namespace(scenario=str(paper), controller="lc", case="noise", reference="shared", t_end=2.5,
+                              control_rate=100.0, seed=11, input_delay=1, stale="predict", netem="delay 5ms",
+                              time_mode="lockstep", pace=1.0, forever=False)
+    run = run_spec_from_args(args)
+    info = Decoder(RunInfo).decode(wire.encode(run_info_of(run=run, text=read_scenario_text(paper),
+                                                           source=str(paper), args=args)))
+    assert info is not None and info.netem == "delay 5ms" and info.mode == "lockstep"
+    back = run_spec_from_info(info)
+    for name in ("controller", "case", "reference", "t_end", "control_hz", "plant_hz", "seed", "input_delay"):
+        assert getattr(back, name) == getattr(run, name), name
+    assert back.scenario.file == run.scenario.file  # [stale] policy replaced alike
+    np.testing.assert_array_equal(back.gains, run.gains)
+    np.testing.assert_array_equal(back.offsets, run.offsets)

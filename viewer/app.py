@@ -15,9 +15,14 @@ state and drawing happen in the update loop (:meth:`ViewerNode.run`), which owns
 :class:`Result`; they run without a browser (tests) and are what the GUI callbacks call (viser
 runs those on a thread pool: shared state is under one lock).
 
-Without ``--scenario`` the viewer learns the vessels and the graph from the traffic (states and
-link statistics) and the formation from the next Formation message; the reference trajectory is
-then unknown and the slots are drawn around the fleet's centroid.
+Without ``--scenario`` the viewer takes the scenario of the run registered on this machine
+(fleet/runs.py), else asks the fleet's plant (``fleet/<run>/info``, a `wire.RunInfo`: the scenario's
+text and the run's options; :func:`fleet_scenario`), which works from any host. With no plant
+answering it learns the vessels and the graph from the traffic (states and link statistics) and the
+formation from the next Formation message; the reference trajectory is then unknown and the slots are
+drawn around the fleet's centroid. At start it also asks the plant for the run's newest Formation (a
+live edit made before it came); the netem spec it shows is the one the netem node's link statistics
+carry (``LinkStatsMsg.spec``, republished with them).
 """
 
 from __future__ import annotations
@@ -37,13 +42,14 @@ import numpy as np
 
 from fleet import keys, wire
 from fleet.formation import shape_error, slot_offsets, undirected_edges
-from fleet.nodeutil import StopFlag
+from fleet.nodeutil import RUN_INFO_TIMEOUT_S, StopFlag
 from fleet.options import port_value, rate_hz
 from fleet.runs import live_runs, resolve_args
 from fleet.session import add_zenoh_args, config_from_args, declare_lockstep_publisher, open_session
 from viewer import validate as V
 
-__all__ = ["Result", "ViewerNode", "LinkWindow", "build_parser", "main", "ingress_downsampling"]
+__all__ = ["Result", "ViewerNode", "LinkWindow", "FleetScenario", "fleet_scenario", "build_parser", "main",
+           "ingress_downsampling"]
 
 SILENT_AFTER_S = 1.0
 STATE_HZ = 30.0
@@ -51,6 +57,8 @@ TELEMETRY_HZ = 20.0
 MAX_DOWNSAMPLED_VESSELS = 64
 MAX_SIGMA = 10.0
 MAX_AMPLITUDE = 1e5
+#: s the plant has to answer the viewer's start-up query for the run's newest Formation
+FORMATION_FETCH_S = 2.0
 
 
 def acoustic_health(*, spec, p_src, p_dst) -> tuple[float | None, float | None]:
@@ -248,6 +256,12 @@ class ViewerNode:
             # rare, must-arrive messages: reliable and blocking (never dropped under bursts)
             self._pubs[name] = declare_lockstep_publisher(s, key)
         s.liveliness().declare_token(keys.liveliness(run=r, role="viewer", ident=f"v{id(self) % 100000}"))
+        try:  # the run's newest Formation (a live edit made before this viewer came), from the plant
+            key = keys.formation(run=r)
+            s.get(key, lambda reply: reply.ok is not None and self._fifo.put(key, reply.ok.payload.to_bytes()),
+                  timeout=FORMATION_FETCH_S)
+        except Exception as exc:  # noqa: BLE001 - no answer: the next Formation message will tell
+            print(f"fleet viewer: could not ask for the run's formation ({exc})", file=sys.stderr)
 
     def _put(self, name: str, msg: wire.Msg) -> None:
         pub = self._pubs.get(name)
@@ -836,13 +850,46 @@ class ViewerNode:
 # ---------------------------------------------------------------------- CLI
 
 
+class FleetScenario(NamedTuple):
+    """What `fleet_scenario` learnt: the fleet's scenario (None: not learnt), the run's reference mode
+    (None: unknown) and a line for the user."""
+
+    scenario: Any
+    reference: str | None
+    note: str
+
+
+def fleet_scenario(session: Any, *, run: str, timeout: float = RUN_INFO_TIMEOUT_S, stop: Any = None) -> FleetScenario:
+    """The scenario of run ``run`` as its plant describes it (``keys.run_info``, `fleet.wire.RunInfo`):
+    the TOML text parsed with `fleet.scenario.parse_scenario`, as if given with --scenario; asked for up to
+    ``timeout`` s. No plant answering (or an unusable description) is a scenario of None and a note
+    saying so: the viewer then learns the vessels and the graph from the traffic."""
+    from fleet.nodeutil import fetch_run_info
+    from fleet.runspec import run_spec_from_info
+    from fleet.scenario import ScenarioError
+
+    info = fetch_run_info(session, run=run, timeout=timeout, stop=stop)
+    if info is None:
+        return FleetScenario(None, None, f"no plant of run {run} answered on {keys.run_info(run=run)} within "
+                                         f"{timeout:g} s: learning the vessels and the graph from the traffic "
+                                         "(pass --scenario FILE for the reference trajectory)")
+    try:
+        spec = run_spec_from_info(info)  # the run as its nodes resolved it (checks the options too)
+    except (ScenarioError, ValueError) as exc:
+        return FleetScenario(None, None, f"the fleet's run description is unusable ({exc}): learning the vessels "
+                                         "and the graph from the traffic")
+    name = info.scenario_source or "its scenario"
+    return FleetScenario(spec.scenario, spec.reference,
+                         f"run {run}: {name} ({spec.n} vessels, {spec.reference} reference), as its plant describes it")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet viewer", description="Attach a web viewer to a running fleet.")
     p.add_argument("--run", default=None, help="run id (the fleet's --run; default: the one fleet running here)")
     p.add_argument("--scenario", default=None, help="scenario file: graph, initial Delta and reference trajectory "
-                   "(default: the registered run's)")
+                   "(default: the registered run's, else the fleet's own, asked from its plant)")
     p.add_argument("--reference", default=None, choices=("shared", "slots"),
-                   help="reference mode of the formations this viewer sends (default: the scenario's)")
+                   help="reference mode of the formations this viewer sends (default: the run's, else the scenario's)")
     p.add_argument("--port", type=port_value, default=8080, help="HTTP port of the viewer (default 8080)")
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1 only)")
     p.add_argument("--rate", type=rate_hz, default=20.0, help="scene update rate, Hz (default 20)")
@@ -882,7 +929,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     return run_viewer(
         config=config, run=args.run, scenario=scenario, reference=args.reference, host=args.host,
-        port=args.port, rate=args.rate, trails=args.trails, prog="fleet viewer",
+        port=args.port, rate=args.rate, trails=args.trails, prog="fleet viewer", ask_fleet=scenario is None,
     )
 
 
@@ -902,10 +949,11 @@ def warm_up(scenario) -> None:
 
 def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, rate: float = 20.0,
                trails: bool = True, prog: str = "fleet viewer", stop: threading.Event | None = None, on_ready=None,
-               server=None) -> int:
+               server=None, ask_fleet: bool = False) -> int:
     """Open the session and the web server (unless ``server`` is given: a started
     ``viser.ViserServer``, which is then stopped here too), loop until SIGTERM/SIGINT (or
-    ``stop``), clean up."""
+    ``stop``), clean up. ``ask_fleet`` (no scenario given): the fleet's scenario from its plant
+    (`fleet_scenario`), else what the traffic shows."""
     own = stop is None
     stop = stop if stop is not None else StopFlag()  # SIGTERM/SIGINT (main thread); safe against repeats
     cm = None
@@ -925,6 +973,12 @@ def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, r
                 except Exception as exc:  # noqa: BLE001
                     print(f"{prog}: cannot start the web server on {host}:{port}: {exc}", file=sys.stderr)
                     return 1
+            if scenario is None and ask_fleet:
+                learnt = fleet_scenario(session, run=run, stop=stop)
+                print(f"{prog}: {learnt.note}", file=sys.stderr, flush=True)
+                scenario, reference = learnt.scenario, reference or learnt.reference
+                if scenario is not None:
+                    scenario.trajectory(0.0)  # (compiled code loaded now, as warm_up does)
             node = ViewerNode(session, run=run, scenario=scenario, reference=reference, server=server, rate_hz=rate,
                               trails=trails)
             real_port = server.get_port()
