@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, eta_dot_tuple, rotation_zyx_entries
+from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, eta_dot_tuple, euler_rate_entries, rotation_zyx_entries
 
 
 @njit(cache=True, inline="always")
@@ -74,8 +74,8 @@ def virtual_control(
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries(cphi, sphi, cth, sth, cpsi, spsi)  # R
     p, q, rr = nu_i[3], nu_i[4], nu_i[5]
     # Euler rates (T nu_2) for the derivative of T^{-1}
-    tth = sth / cth
-    phid = p + sphi * tth * q + cphi * tth * rr
+    t01, t02, _, _ = euler_rate_entries(cphi, sphi, cth, sth)
+    phid = p + t01 * q + t02 * rr
     thd = cphi * q - sphi * rr
     a = np.empty(6)   # -K1 e + eta_d'
     g = np.empty(6)   # -K1 e' + eta_d''

@@ -59,6 +59,17 @@ def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
     return r
 
 
+@njit(cache=True, inline="always")
+def euler_rate_entries(cphi: float, sphi: float, cth: float, sth: float) -> tuple:
+    """The entries of T(phi, theta) (Fossen eq. 2.29) that are not 0, 1, cos(phi) or -sin(phi):
+    (t01, t02, t21, t22) = (sphi tan(theta), cphi tan(theta), sphi / cth, cphi / cth), from the
+    sines and cosines of phi and theta. The one written-out T: `euler_rate_matrix`, `eta_dot_tuple`,
+    `plant.integrate` and `agents.consensus` inline it (the caller checks cth against the pitch
+    singularity first)."""
+    tth = sth / cth
+    return sphi * tth, cphi * tth, sphi / cth, cphi / cth
+
+
 @njit(cache=True)
 def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:
     """T(phi, theta): Euler-angle rates from body angular rates (Fossen eq. 2.29).
@@ -69,17 +80,17 @@ def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:
     if abs(cth) < SINGULARITY_COS:
         raise PitchSingularityError("Euler-angle Jacobian T(phi, theta) is singular at theta = +-90 deg")
     cphi, sphi = np.cos(phi), np.sin(phi)
-    tth = np.sin(theta) / cth
+    t01, t02, t21, t22 = euler_rate_entries(cphi, sphi, cth, np.sin(theta))
     t = np.empty((3, 3))
     t[0, 0] = 1.0
-    t[0, 1] = sphi * tth
-    t[0, 2] = cphi * tth
+    t[0, 1] = t01
+    t[0, 2] = t02
     t[1, 0] = 0.0
     t[1, 1] = cphi
     t[1, 2] = -sphi
     t[2, 0] = 0.0
-    t[2, 1] = sphi / cth
-    t[2, 2] = cphi / cth
+    t[2, 1] = t21
+    t[2, 2] = t22
     return t
 
 
@@ -130,16 +141,16 @@ def eta_dot_tuple(eta: np.ndarray, nu: np.ndarray) -> tuple:
     cpsi, spsi = np.cos(psi), np.sin(psi)
     if abs(cth) < SINGULARITY_COS:
         raise PitchSingularityError("Euler-angle Jacobian T(phi, theta) is singular at theta = +-90 deg")
-    tth = sth / cth
     u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
     # rotation_zyx and euler_rate_matrix entry by entry, summed in the order of eta_dot's loops
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries(cphi, sphi, cth, sth, cpsi, spsi)
+    t01, t02, t21, t22 = euler_rate_entries(cphi, sphi, cth, sth)
     x0 = 0.0 + r00 * u + r01 * v + r02 * w
     x1 = 0.0 + r10 * u + r11 * v + r12 * w
     x2 = 0.0 + r20 * u + r21 * v + r22 * w
-    x3 = 0.0 + 1.0 * p + sphi * tth * q + cphi * tth * r
+    x3 = 0.0 + 1.0 * p + t01 * q + t02 * r
     x4 = 0.0 + 0.0 * p + cphi * q + (-sphi) * r
-    x5 = 0.0 + 0.0 * p + sphi / cth * q + cphi / cth * r
+    x5 = 0.0 + 0.0 * p + t21 * q + t22 * r
     return x0, x1, x2, x3, x4, x5
 
 

@@ -44,7 +44,7 @@ from fleet.recording import FLUSH_S, VISUAL_HZ, RecordingError, RecordingWriter,
 
 #: the run options (with a value) the recorder takes from a launcher's node options
 RUN_VALUE_OPTIONS = ("--run", "--controller", "--case", "--reference", "--t-end", "--control-rate", "--seed",
-                     "--netem", "--stale", "--time-mode")
+                     "--netem", "--stale", "--time-mode", "--input-delay", "--fault")
 #: wire leaves published once per control step by each vessel (counted by step number)
 PER_STEP_LEAVES = ("state", "tau", "tx", "rx")
 
@@ -231,7 +231,7 @@ def port_or_zero(text: str) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    from fleet.options import positive_seconds, rate_hz, run_id, seed_value
+    from fleet.options import nonneg_int, positive_seconds, rate_hz, run_id, seed_value
     from fleet.session import add_zenoh_args
 
     p = argparse.ArgumentParser(prog="fleet record", description="Record a running fleet to an MCAP file.")
@@ -254,6 +254,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=seed_value, default=None)
     p.add_argument("--netem", default=None, metavar="SPEC")
     p.add_argument("--stale", default=None, choices=("hold", "predict", "drop"), help="kept in the options")
+    p.add_argument("--input-delay", type=nonneg_int, default=None, metavar="SAMPLES")
+    p.add_argument("--fault", action="append", default=None, metavar="'AT TARGET WORDS'")
     p.add_argument("--time-mode", default="lockstep", choices=("lockstep", "realtime"), dest="time_mode")
     p.add_argument("--visual-hz", type=rate_hz, default=VISUAL_HZ, help="sim Hz of the Foxglove scene channels")
     p.add_argument("--flush-s", type=positive_seconds, default=FLUSH_S,
@@ -324,6 +326,19 @@ def ask_fleet(session: Any, *, run_id: str, timeout: float, stop: Any = None) ->
     return run, info.scenario_text, opts, info.scenario_source
 
 
+def run_of(args: argparse.Namespace, *, text: str):
+    """The run of ``--scenario`` (its TOML ``text``) with the recorder's run options, resolved as the
+    fleet's nodes resolve theirs (`fleet.runspec.run_spec_from_args`: --stale, --input-delay and
+    --fault included); ScenarioError naming the field."""
+    from fleet.runspec import run_spec_from_args
+    from fleet.scenario import parse_scenario
+
+    return run_spec_from_args(argparse.Namespace(
+        scenario=parse_scenario(text, source=str(args.scenario)), controller=args.controller, case=args.case,
+        reference=args.reference, t_end=args.t_end, control_rate=args.control_rate, seed=args.seed,
+        stale=args.stale, input_delay=args.input_delay, fault=args.fault))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = parser()
@@ -331,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.file is None and args.foxglove is None:
         ap.error("give FILE.mcap, --foxglove PORT, or both")
     from fleet.nodeutil import RUN_INFO_TIMEOUT_S, StopFlag
-    from fleet.scenario import ScenarioError, configure, parse_scenario, read_scenario_text
+    from fleet.scenario import ScenarioError, read_scenario_text
 
     stop = StopFlag()
     run = None
@@ -339,9 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.scenario:
             text = read_scenario_text(args.scenario)
-            run = configure(parse_scenario(text, source=str(args.scenario)), controller=args.controller,
-                            case=args.case, reference=args.reference, t_end=args.t_end,
-                            control_hz=args.control_rate, seed=args.seed)
+            run = run_of(args, text=text)
         keys.liveliness(run=args.run, role="logger", ident=args.ident)
     except (ScenarioError, ValueError) as exc:
         print(f"fleet record: {exc}", file=sys.stderr)

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, rotation_zyx_entries
+from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, euler_rate_entries, rotation_zyx_entries
 from plant.dynamics import fleet_xdot, nu_dot
 from plant.vectors import DIST_AMP, DIST_CONST, DIST_OMEGA, DIST_PHASE
 
@@ -61,7 +61,7 @@ def _xdot_into(t, y, tau, m_diag, d_diag, restoring, dist, current, out):
     for i in range(y.shape[0]):
         phi, theta, psi = y[i, 3], y[i, 4], y[i, 5]
         u, v, w, p, q, r = y[i, 6], y[i, 7], y[i, 8], y[i, 9], y[i, 10], y[i, 11]
-        # eta_dot = J(eta) nu (fleet.kinematics.rotation_zyx_entries, euler_rate_matrix, eta_dot)
+        # eta_dot = J(eta) nu (fleet.kinematics.rotation_zyx_entries, euler_rate_entries, eta_dot)
         cphi, sphi = np.cos(phi), np.sin(phi)
         cth, sth = np.cos(theta), np.sin(theta)
         cpsi, spsi = np.cos(psi), np.sin(psi)
@@ -69,11 +69,7 @@ def _xdot_into(t, y, tau, m_diag, d_diag, restoring, dist, current, out):
         cth2 = np.cos(theta)
         if abs(cth2) < SINGULARITY_COS:
             raise PitchSingularityError("Euler-angle Jacobian T(phi, theta) is singular at theta = +-90 deg")
-        tth = np.sin(theta) / cth2
-        t01 = sphi * tth
-        t02 = cphi * tth
-        t21 = sphi / cth2
-        t22 = cphi / cth2
+        t01, t02, t21, t22 = euler_rate_entries(cphi, sphi, cth2, np.sin(theta))
         out[i, 0] = 0.0 + r00 * u + r01 * v + r02 * w
         out[i, 1] = 0.0 + r10 * u + r11 * v + r12 * w
         out[i, 2] = 0.0 + r20 * u + r21 * v + r22 * w

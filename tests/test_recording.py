@@ -395,3 +395,19 @@ def test_recorder_argv_takes_only_the_options_it_knows():
     assert (args.controller, args.run, args.stale, args.control_rate, args.scenario) == ("lc", "r1", "drop", 100.0,
                                                                                          str(PAPER))
     assert args.connect == ["tcp/127.0.0.1:1"] and args.plant_result == "r.npz"
+
+
+def test_the_launchers_recorder_resolves_the_run_as_its_nodes_do():
+    """`fleet run --record`: the recorder gets every run option the nodes get (--input-delay, each
+    --fault, --stale) and resolves the run with them, so the file's options are the run's."""
+    from fleet import record_node
+    from fleet.scenario import node_faults
+
+    node_args = [str(PAPER), "--controller", "lc", "--run", "r1", "--input-delay", "2", "--stale", "drop",
+                 "--fault", "1 agent2 stop", "--fault", "2 agent2 cont", "--lease-ms", "3000", "--t-end", "3"]
+    argv = record_node.recorder_argv(py=["py"], file="x.mcap", node_args=node_args, endpoint="tcp/127.0.0.1:1")
+    args = record_node.parser().parse_args(argv[2:])
+    run = record_node.run_of(args, text=PAPER.read_text())
+    assert (run.controller, run.input_delay, run.t_end) == ("lc", 2, 3.0)
+    assert run.scenario.file.stale.policy == "drop"
+    assert [(f.at, f.action) for f in node_faults(run.scenario)] == [(1.0, "stop"), (2.0, "cont")]
