@@ -31,6 +31,7 @@ from fleet.scenario import ScenarioError, node_faults, parse_scenario, read_scen
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
 from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise, draw_fleet
+from plant.vectors import DISTURBANCE
 
 
 #: realtime: control periods the plant waits past its tick for a live agent's tau of the step
@@ -49,7 +50,7 @@ class PlantNode:
         self.x = self.x0.copy()
         self.noises = [SensorNoise(sigma=run.sigma, seed=run.seed, vessel=i + 1) for i in range(n)]
         self.dist = run.dist.copy()
-        self.dist_amp0 = run.dist[0:6].copy()
+        self.dist_amp0 = run.dist[DISTURBANCE.slice("amplitude")].copy()
         self.traj = pack(sc.trajectory)
         self.ctrl_in = wire.FifoInbox()
         self.cmd_in = wire.FifoInbox()
@@ -150,9 +151,9 @@ class PlantNode:
             amp = a.get("amplitude")
             base = self.dist_amp0 if amp is None else np.array([amp] * 3 + [amp / 220.0] * 3, dtype=float)
             if amp is not None and not np.any(self.dist_amp0):
-                self.dist[6:12] = [0.0, np.pi / 2, 0.0, 0.0, np.pi / 2, 0.0]
-                self.dist[18] = 1.0
-            self.dist[0:6] = base if on else 0.0
+                self.dist[DISTURBANCE.slice("phase")] = [0.0, np.pi / 2, 0.0, 0.0, np.pi / 2, 0.0]
+                self.dist[DISTURBANCE.offset("omega")] = 1.0
+            self.dist[DISTURBANCE.slice("amplitude")] = base if on else 0.0
         elif cmd.name == "set_noise":
             sig = float(a.get("sigma", 0.0))
             if np.isfinite(sig) and sig >= 0:
