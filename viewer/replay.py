@@ -220,6 +220,12 @@ class ReplayApp:
     def step(self, dt_wall: float) -> None:
         """One update: apply a seek or advance the playback, then draw the frame of the new time."""
         with self._lock:
+            if self.server is not None and self._pending_seek is None and self._last_slider is not None:
+                # a scrub whose on_update has not run yet (viser runs it later, in a thread pool;
+                # by then our next write below would have replaced the browser's value: lost)
+                v = float(self.slider.value)
+                if abs(v - self._last_slider) > self.h / 2:
+                    self._pending_seek = v
             if self._pending_seek is not None:
                 self.playback.seek(self._pending_seek)
                 self._pending_seek = None
@@ -233,9 +239,13 @@ class ReplayApp:
         clients = list(self.server.get_clients().values())
         if clients and self._tick % 2 == 0:
             self.scene.follow_camera(clients, fr.eta)
+        # the slider shows the time of the step the scene shows (the newest at or before t), not t
+        # rounded: t = 2.046 showed 2.05 beside step 204's poses (2.04)
+        # (written only when it changes: a paused replay never overwrites a scrub in flight)
         with self._lock:
-            self._last_slider = t
-        self.slider.value = round(t / self.h) * self.h
+            moved, self._last_slider = fr.t != self._last_slider, fr.t
+        if moved:
+            self.slider.value = fr.t
         if self._tick % 2 == 0 or not playing:
             self._plots(fr.t)
             k = self.index_at(t)
