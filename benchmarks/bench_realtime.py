@@ -75,12 +75,14 @@ def role_of(cmdline: list[str]) -> str:
     return role + cmdline[cmdline.index("--id") + 1] if role == "agent" else role
 
 
-def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5) -> dict:
+def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, record: Path | None = None) -> dict:
     scen = tmp / f"ring{n}.toml"
     scen.write_text(ring_scenario(n, t_end, rate, speed))
     args = [str(scen), "--mode", "realtime", "--control-rate", f"{rate:g}", "--t-end", f"{t_end:g}", "--json",
             "--start-timeout", "240", "--allow-slip"]  # a slip is a figure here
-    fr = FleetRun(args, tmp / f"n{n}", tag=f"bench-rt{n}")
+    if record is not None:
+        args += ["--record", str(record)]
+    fr = FleetRun(args, tmp / f"n{n}{'-rec' if record else ''}", tag=f"bench-rt{n}")
     t_start = time.monotonic()
     try:
         fr.start()
@@ -154,7 +156,12 @@ def main() -> int:
     ap.add_argument("--t-end", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--speed", type=float, default=1.5, help="reference speed along x, m/s (0: station keeping)")
+    ap.add_argument("--record-pairs", type=int, default=0, metavar="K",
+                    help="instead: for each N, K pairs of runs without and with the launcher's recorder "
+                         "(--record), alternating; the jitter figures of both and their medians")
     args = ap.parse_args()
+    if args.record_pairs:
+        return record_pairs(args)
     t0 = time.monotonic()
     tmp = Path(tempfile.mkdtemp(prefix="bench-realtime-"))
     print(f"realtime benchmark at {args.rate:g} Hz, {args.t_end:g} s per run, reference {args.speed:g} m/s, python {sys.version.split()[0]}, "
@@ -168,6 +175,39 @@ def main() -> int:
             continue
         show(n, r, la)
     print(f"\ntotal {time.monotonic() - t0:.1f} s")
+    return 0
+
+
+def record_pairs(args) -> int:
+    """Does the recorder change the fleet's realtime figures? K pairs per N, run by run alternating
+    without and with --record (same machine state for both arms, as far as alternation gives it)."""
+    import statistics
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-realtime-rec-"))
+    print(f"recorder pairs at {args.rate:g} Hz, {args.t_end:g} s per run, {args.record_pairs} pairs per N, "
+          f"{os.cpu_count()} cpus")
+    keys_ = (("period_jitter_p99_ms", "p99 jitter ms"), ("missed_ratio", "missed"), ("late_ratio", "late"),
+             ("realtime_factor", "rtf"))
+    for n in args.agents:
+        arms: dict[str, list[dict]] = {"without": [], "with": []}
+        for k in range(args.record_pairs):
+            for arm in ("without", "with"):
+                rec = tmp / f"n{n}-{k}.mcap" if arm == "with" else None
+                try:
+                    r = run_one(n, args.t_end, args.rate, tmp, args.speed, record=rec)
+                except Exception as exc:  # noqa: BLE001
+                    print(f"  N={n} pair {k} {arm}: FAILED: {exc}")
+                    continue
+                rep = r["report"]
+                arms[arm].append(rep)
+                print(f"  N={n} pair {k} {arm:7s}: " + ", ".join(
+                    f"{label} {rep.get(key) if rep.get(key) is None else round(rep[key], 4)}" for key, label in keys_),
+                    flush=True)
+        for key, label in keys_:
+            med = {a: statistics.median([r[key] for r in v if r.get(key) is not None] or [float("nan")])
+                   for a, v in arms.items()}
+            ratio = med["with"] / med["without"] if med["without"] else float("nan")
+            print(f"N={n} median {label}: without {med['without']:.4g}, with {med['with']:.4g} (ratio {ratio:.2f})")
     return 0
 
 

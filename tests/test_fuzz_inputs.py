@@ -53,6 +53,10 @@ def _samples() -> list[wire.Msg]:
         wire.Membership(step=7, t=0.07, members=(1, 2, 4), departures=(0, 1, 0)),
         wire.Hello(role="agent", ident="3", pid=12, t=0.5),
         wire.Ready(role="agent", ident="3", t=0.5),
+        wire.RunInfo(scenario_text=PAPER_TEXT, scenario_source="scenarios/paper.toml", controller="blc",
+                     case="nominal", reference="shared", t_end=2.0, control_hz=100.0, seed=1, input_delay=0,
+                     netem="delay 10ms",
+                     faults=("1 agent2 stop",), mode="lockstep", pace=0.5),
     ]
 
 

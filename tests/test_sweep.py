@@ -407,7 +407,8 @@ def test_a_ctrl_c_turned_into_another_error_still_interrupts(how):
             raise AttributeError("'numpy.random._pcg64.PCG64' object has no attribute 'ctypes'")
         return {"task": task["id"], "status": "crashed"}
 
+    before = signal.getsignal(signal.SIGINT)  # (not always Python's default: pytest plugins may set their own)
     with pytest.raises(KeyboardInterrupt):
         sweep._run_serial([{"id": "a"}, {"id": "b"}, {"id": "c"}], fn, lambda t, row: emitted.append(row["task"]))
     assert emitted == ["a"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before, "the sweep's SIGINT handler was not put back"
