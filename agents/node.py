@@ -20,7 +20,7 @@ from agents.controllers import THETA, VARTHETA, VHAT, controller_step
 from agents.neighbours import NeighbourTable
 from fleet import keys, wire
 from fleet.closedloop import reference_all
-from fleet.nodeutil import StopFlag, node_parser, wait_matching
+from fleet.nodeutil import StopFlag, lose_once_from_env, node_parser, wait_matching
 from fleet.reference import pack
 from fleet.runspec import run_spec_from_args, stale_from_run
 from fleet.scenario import ScenarioError
@@ -81,6 +81,12 @@ class AgentNode:
         self.formation_version = 0
         self.state_in = wire.FifoInbox() if self.mode == "lockstep" else wire.LatestInbox()
         self._ahead: wire.VesselState | None = None  # lockstep: a later state seen while waiting for a bundle
+        # lockstep: the last Pose and Control sent, (step, payload): a repeated state (plant.node.RESEND_S)
+        # is answered with them, never computed again
+        self._sent_pose: tuple[int, bytes] | None = None
+        self._sent_tau: tuple[int, bytes] | None = None
+        self.repeats = 0
+        self.lose = lose_once_from_env(role="agent", ident=i + 1)
         self.rx_in = wire.FifoInbox()
         self.form_in = wire.LatestInbox()
         self.state_dec = wire.Decoder(wire.VesselState)
@@ -168,10 +174,15 @@ class AgentNode:
             self.state, self.gains, eta, nu, ke[None], kn[None], w[None], self.delta, self.b, ref, self.run.h
         )
         v_hat = self.state[0, VHAT]
-        self.tau_pub.put(wire.encode(wire.Control(
+        payload = wire.encode(wire.Control(
             vessel=self.me + 1, step=st.step, t=t, tau=wire.vec(tau[0]), formation_version=self.formation_version,
             v_hat=wire.vec(v_hat),
-        )))
+        ))
+        self._sent_tau = (st.step, payload)
+        if ("tau", st.step) in self.lose:
+            self.lose.discard(("tau", st.step))
+        else:
+            self.tau_pub.put(payload)
         if self.mode == "realtime" and st.wall > 0:
             self.latency.append(time.time() - st.wall)
         self._telemetry(st, tau[0], diag[0], w)
@@ -231,7 +242,12 @@ class AgentNode:
             if item is None:
                 continue
             st = self.state_dec.decode(item[1])
-            if st is None or st.vessel != self.me + 1 or st.step < step:
+            if st is None or st.vessel != self.me + 1:
+                continue
+            if st.step < step:
+                if self._sent_tau is not None and st.step == self._sent_tau[0]:
+                    self.tau_pub.put(self._sent_tau[1])  # the plant asks again: our tau was lost
+                    self.repeats += 1
                 continue
             if st.wall > 0:
                 self.state_delay.add(time.time() - st.wall)
@@ -249,6 +265,11 @@ class AgentNode:
                     st = self.state_dec.decode(payload)
                     if st is not None and st.vessel == self.me + 1 and st.step > step:
                         self._ahead = st
+                    elif st is not None and st.vessel == self.me + 1 and self._sent_pose is not None \
+                            and st.step == self._sent_pose[0] == step:
+                        # the plant asks again: our pose, or the netem node's bundle, was lost
+                        self.tx_pub.put(self._sent_pose[1])
+                        self.repeats += 1
                 if self._ahead is not None:
                     return None
                 continue
@@ -266,9 +287,14 @@ class AgentNode:
             if st is None:
                 break
             k = st.step
-            self.tx_pub.put(wire.encode(wire.Pose(
+            pose = wire.encode(wire.Pose(
                 src=self.me + 1, step=k, t=st.t, seq=k, eta=st.eta_meas, nu=st.nu_meas, wall=time.time(),
-                plant_wall=st.wall)))
+                plant_wall=st.wall))
+            self._sent_pose = (k, pose)
+            if ("pose", k) in self.lose:
+                self.lose.discard(("pose", k))
+            else:
+                self.tx_pub.put(pose)
             b = self._next_bundle(k)
             if b is None:
                 if self._ahead is not None:

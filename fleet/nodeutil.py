@@ -19,9 +19,31 @@ from fleet import keys, wire
 from fleet.session import add_zenoh_args
 
 
+#: fault hook: ``FLEET_LOSE_ONCE="plant:state2@5,agent3:pose@40,netem:bundle1@80,agent4:tau@120"``
+#: makes the named node leave out ONE lockstep message each, as if lost on the wire (a session its
+#: router dropped loses what was sent meanwhile): plant ``stateV`` (vessel V's state), agent ``pose``
+#: and ``tau``, netem ``bundleV`` (the bundle to vessel V), each at the step after ``@``. The nodes'
+#: repeat protocol (plant.node.RESEND_S) must recover it with the run unchanged.
+LOSE_ONCE_ENV = "FLEET_LOSE_ONCE"
 PR_SET_PDEATHSIG = 1
 LAUNCHER_ENV = "FLEET_LAUNCHER_PID"  # set by a launcher for its nodes: their parent's pid
 PARENT_POLL_S = 0.5  # how often a node started by a launcher checks that its launcher still lives
+
+
+def lose_once_from_env(*, role: str, ident: int = 0, environ: dict[str, str] | None = None) -> set[tuple[str, int]]:
+    """The messages this node is to leave out once (``FLEET_LOSE_ONCE``, see LOSE_ONCE_ENV): a set of
+    (what, step) for ``role`` (``plant``, ``netem`` or ``agent``) and ``ident`` (the agent's id, 1-based).
+    A malformed entry raises ValueError naming it (a fault asked for and not made is no test)."""
+    text = (os.environ if environ is None else environ).get(LOSE_ONCE_ENV, "")
+    out: set[tuple[str, int]] = set()
+    for entry in filter(None, (e.strip() for e in text.split(","))):
+        node, sep, rest = entry.partition(":")
+        what, at, step = rest.partition("@")
+        if not sep or not at or not what or not step.isdigit():
+            raise ValueError(f"{LOSE_ONCE_ENV}: {entry!r} is not NODE:WHAT@STEP (e.g. agent2:tau@5)")
+        if node == (role if role != "agent" else f"agent{ident}"):
+            out.add((what, int(step)))
+    return out
 
 
 def child_env(env: dict[str, str] | None = None) -> dict[str, str]:

@@ -429,7 +429,8 @@ def run_lockstep(task: dict) -> dict:
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     out, errtext = proc.communicate()
-                err = f"timeout after {timeout:.0f} s"
+                tail = " | ".join((errtext or "").strip().splitlines()[-6:])
+                err = f"timeout after {timeout:.0f} s" + (f": {tail}" if tail else "")
                 break
             if proc.returncode in (130, -2):  # Ctrl-C reached the launcher too: the sweep is being stopped
                 raise KeyboardInterrupt

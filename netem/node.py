@@ -24,7 +24,7 @@ import numpy as np
 
 from fleet import keys, wire
 from fleet.linkbus import LinkBus, merge_update
-from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
+from fleet.nodeutil import LiveSet, StopFlag, lose_once_from_env, node_parser, wait_matching
 from fleet.runspec import netem_from_args, run_spec_from_args
 from fleet.scenario import ScenarioError, link_schedule
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
@@ -76,6 +76,11 @@ class NetemNode:
         self.rx_pubs = [declare_lockstep_publisher(session, keys.pose_rx(run=self.rid, vessel=i + 1)) for i in range(self.n)]
         self.stats_pub = session.declare_publisher(keys.link_stats(run=self.rid))
         self.ack_pub = session.declare_publisher(keys.netem_ack(run=self.rid))
+        # lockstep: each agent's last PoseBundle, (step, payload), sent again when that agent repeats
+        # its pose of that step (its bundle was lost: plant.node.RESEND_S)
+        self.sent_bundles: dict[int, tuple[int, bytes]] = {}
+        self.repeats = 0
+        self.lose = lose_once_from_env(role="netem")
         self.pending_cfg: list[wire.NetemConfig] = []
         self.last_stats = 0.0
         self.k = 0
@@ -221,7 +226,12 @@ class NetemNode:
 
     def _bundle(self, dst: int, step: int, t: float) -> None:
         poses = tuple(d.payload[2] for d in self.bus.deliver(dst=dst, t=t))
-        self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses)))
+        payload = wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses))
+        self.sent_bundles[dst] = (step, payload)
+        if (f"bundle{dst + 1}", step) in self.lose:
+            self.lose.discard((f"bundle{dst + 1}", step))
+            return
+        self.rx_pubs[dst].put(payload)
 
     def run_lockstep(self) -> int:
         h = self.run.h
@@ -231,8 +241,14 @@ class NetemNode:
             items = ([item] if item is not None else []) + self.tx_in.drain()
             for _, payload in items:
                 p = self.tx_dec.decode(payload)
-                if p is not None and 1 <= p.src <= self.n and p.step >= self.k:
+                if p is None or not 1 <= p.src <= self.n:
+                    continue
+                if p.step >= self.k:
                     held.setdefault(p.step, {})[p.src - 1] = p
+                elif (sent := self.sent_bundles.get(p.src - 1)) is not None and sent[0] == p.step:
+                    # a pose repeated for a step already delivered: the agent never got its bundle (lost)
+                    self.rx_pubs[p.src - 1].put(sent[1])
+                    self.repeats += 1
             self._drain_states(lockstep=True)
             while not self.stop:
                 live = self._members(self.k)

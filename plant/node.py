@@ -23,7 +23,7 @@ import numpy as np
 
 from fleet import keys, wire
 from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all
-from fleet.nodeutil import LiveSet, StopFlag, node_parser, wait_matching
+from fleet.nodeutil import LiveSet, StopFlag, lose_once_from_env, node_parser, wait_matching
 from fleet.outages import outages_of
 from fleet.reference import pack
 from fleet.runspec import run_info_of, run_spec_from_args
@@ -34,6 +34,12 @@ from plant.noise import SensorNoise, draw_fleet
 from plant.vectors import DISTURBANCE
 
 
+#: lockstep: seconds the plant waits for a live agent's tau of a step before it sends that agent the
+#: step's state again, and again each such period: a message lost (a session its router dropped and
+#: that reconnected loses what was sent meanwhile) would otherwise stall the barrier for good. Every
+#: node answers a repeat with what it already sent (agent: its tau or pose; netem: its bundle), so a
+#: repeat to a node that was only slow changes nothing.
+RESEND_S = 1.0
 #: realtime: control periods the plant waits past its tick for a live agent's tau of the step
 REALTIME_GRACE = 5.0
 
@@ -74,6 +80,9 @@ class PlantNode:
         self.pending: dict[int, dict[int, wire.Control]] = {}
         self.latest_tau = np.zeros((n, 6))
         self.tau_step = np.full(n, -1)
+        self.sent_states: dict[int, bytes] = {}  # this step's VesselState payloads, by vessel index
+        self.resent = 0  # lockstep: states sent again after RESEND_S without the agent's tau
+        self.lose = lose_once_from_env(role="plant")
         self.late_taus = 0
         self.latest_vhat = np.full((n, 6), np.nan)
         self.input_delay = InputDelay(n=n, samples=run.input_delay)
@@ -257,13 +266,19 @@ class PlantNode:
     # ---- the run ----------------------------------------------------------------------------
     def publish_states(self, k: int, t: float, meas: np.ndarray) -> None:
         wall = time.time()
+        self.sent_states.clear()
         for i in range(self.n):
             if i in self.dead or i in self.out:
                 continue
-            self.pubs[i].put(wire.encode(wire.VesselState(
+            payload = wire.encode(wire.VesselState(
                 vessel=i + 1, step=k, t=t, eta=wire.vec(self.x[i, :6]), nu=wire.vec(self.x[i, 6:]),
                 eta_meas=wire.vec(meas[i, :6]), nu_meas=wire.vec(meas[i, 6:]), paused=self.paused, wall=wall,
-            )))
+            ))
+            self.sent_states[i] = payload
+            if (f"state{i + 1}", k) in self.lose:
+                self.lose.discard((f"state{i + 1}", k))
+                continue
+            self.pubs[i].put(payload)
 
     def wait_start(self) -> bool:
         n = self.n
@@ -378,6 +393,9 @@ class PlantNode:
                                   p.m_diag, p.d_diag, p.restoring, self.dist, run.current)
             k += 1
         wall = time.perf_counter() - t_wall0
+        if self.resent:
+            print(f"fleet plant: {self.resent} state(s) sent again after {RESEND_S:.0f} s without the agent's tau",
+                  file=sys.stderr, flush=True)
         kk = min(k, cap)
         first = k - kk  # the oldest recorded step
         order = (np.arange(first, k) % cap) if cap else np.arange(0)
@@ -391,19 +409,36 @@ class PlantNode:
                     dead=np.array(sorted(i + 1 for i in {*self.dead, *self.out}), dtype=int),
                     departures=np.array(self.departures, dtype=float).reshape(-1, 3),
                     dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
-                    overruns=self.overruns, late_taus=self.late_taus,
+                    overruns=self.overruns, late_taus=self.late_taus, resent=self.resent,
                 )
             os.replace(tmp, self.args.result)
         return 0 if (k >= steps or diverged or forever) else (0 if self.stop else 1)
 
 
+    def _resend(self, k: int, missing: list[int]) -> None:
+        """Lockstep: send step k's state again to the live agents whose tau has not come (see RESEND_S)."""
+        if not self.resent:
+            print(f"fleet plant: no tau of step {k} from agent(s) {[i + 1 for i in missing]} after {RESEND_S:.0f} s: "
+                  "their state sent again (a message lost, or a node starved of CPU; repeats are counted)",
+                  file=sys.stderr, flush=True)
+        for i in missing:
+            payload = self.sent_states.get(i)
+            if payload is not None:  # none: taken back (rejoined) after this step's states went out
+                self.pubs[i].put(payload)
+                self.resent += 1
+
     def _collect_lockstep(self, k: int):
         n = self.n
+        resend_at = time.monotonic() + RESEND_S
         while not self.stop:
             got = self.pending.get(k, {})
             self._update_dead()
-            if all((i in got) or (i in self.dead) or (i in self.out) for i in range(n)):
+            missing = [i for i in range(n) if i not in got and i not in self.dead and i not in self.out]
+            if not missing:
                 break
+            if time.monotonic() >= resend_at:
+                self._resend(k, missing)
+                resend_at = time.monotonic() + RESEND_S
             self._drain(timeout=0.05)
         else:
             return None, None
