@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fleet.cli import add_run_options
+from fleet.forkserver import ForkServer, ForkServerError
 from fleet.hosts import HostsError, load_hosts, plan_run
 from fleet.nodeutil import StopFlag, child_env, die_with_parent
 from fleet.options import nonneg_int, pace_value, port_value, positive_seconds, rate_hz, run_id
@@ -45,12 +46,23 @@ EXIT_SLIPPED = 3
 
 
 class Child:
-    def __init__(self, name: str, argv: list[str], logdir: Path, *, append: bool = False) -> None:
+    """One node process: forked by ``spawner`` (a warm :class:`fleet.forkserver.ForkServer`) when
+    given, else (a router, whose stdout the launcher reads; the server not running) a fresh interpreter."""
+
+    def __init__(self, name: str, argv: list[str], logdir: Path, *, append: bool = False,
+                 spawner: ForkServer | None = None) -> None:
         self.name = name
         self.argv = argv
         self.logdir = logdir
+        self.spawner = spawner
         self.log_path = logdir / f"{name}.log"
         self.log = open(self.log_path, "ab" if append else "wb")
+        if spawner is not None and not name.startswith("router"):
+            try:
+                self.proc = spawner.spawn(argv, log=str(self.log_path), env=child_env())
+                return
+            except ForkServerError as exc:
+                print(f"fleet run: {exc}; {name} starts as a new interpreter", file=sys.stderr)
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name.startswith("router") else self.log,
                                      stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True, env=child_env(),
                                      preexec_fn=die_with_parent())  # a killed launcher leaks nothing
@@ -112,7 +124,7 @@ class Restarts:
                 continue
             del self.due[name]
             old.log.close()
-            children[j] = Child(name, old.argv, old.logdir, append=True)
+            children[j] = Child(name, old.argv, old.logdir, append=True, spawner=old.spawner)
             self.count[name] = self.count.get(name, 0) + 1
             self.log.append({"node": name, "exit_code": old.proc.returncode, "restarted_wall_s": now})
 
@@ -275,6 +287,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--allow-slip", action="store_true",
                    help=f"realtime: exit 0 even when the run did not keep real time (it still says SLIPPED; "
                         f"otherwise exit {EXIT_SLIPPED})")
+    p.add_argument("--cold-start", action="store_true",
+                   help="start each node as a fresh interpreter (by default, on one machine, nodes are forked "
+                        "from one warm process: fleet.forkserver; ready ~2x sooner)")
     p.add_argument("--keep-logs", action="store_true",
                    help="keep the node-log folder (fleet-<run>-* in the temp directory) after a successful run "
                         "(a failed run always keeps it)")
@@ -399,6 +414,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
     code = 0
     tty = sys.stderr.isatty()
     t_start = time.monotonic()
+    # forked before this process opens any zenoh session (the Monitor below); on one machine only
+    spawner = ForkServer(title=f"fleet fork-server --run {rid}").start() if hosts is None and not args.cold_start else None
     try:
         for name, argv in routers:
             router = Child(name, argv, logdir)
@@ -417,13 +434,13 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             if args.auth:
                 rec_argv += ["--auth", str(Path(args.auth).resolve())]
             rec_argv += _tls_argv(args, router=False)
-            recorder = Child("recorder", rec_argv, logdir)
+            recorder = Child("recorder", rec_argv, logdir, spawner=spawner)
             children.append(recorder)
             if not wait_recorder(mon.live, recorder.proc, timeout=args.start_timeout):
                 print(f"fleet run: the recorder did not start:\n{recorder.tail()}", file=sys.stderr)
                 return 1
         for name, argv in nodes:
-            children.append(Child(name, argv, logdir))
+            children.append(Child(name, argv, logdir, spawner=spawner))
         plant = children[-1]
         need = {("agent", str(i + 1)) for i in range(run.n)} | {("netem", "0"), ("plant", "0")}
         deadline = time.monotonic() + args.start_timeout
@@ -528,6 +545,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         if mon is not None:
             mon.close()
         _stop_all(children)
+        if spawner is not None:
+            spawner.close()
         stop.restore()
 
 

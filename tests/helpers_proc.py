@@ -103,6 +103,20 @@ def wait_until(pred: Callable[[], object], *, timeout: float, interval: float = 
         time.sleep(interval)
 
 
+def argv_of(cmdline: Sequence[str] | None) -> list[str]:
+    """A process's arguments from psutil's ``cmdline()``: a node forked by the launcher's fork server
+    (fleet.forkserver) carries its command line as one process title padded with NULs, which psutil
+    returns as one string and empty ones; split on spaces as ps shows it."""
+    cl = list(cmdline or [])
+    while cl and cl[-1] == "":
+        cl.pop()
+    return cl[0].split() if len(cl) == 1 and " " in cl[0] else cl
+
+
+def is_fork_server(cmdline: Sequence[str] | None) -> bool:
+    return argv_of(cmdline)[:2] == ["fleet", "fork-server"]
+
+
 def procs_with(text: str) -> list[psutil.Process]:
     """Live processes whose command line contains ``text`` as one argument (zombies excluded)."""
     out = []
@@ -111,7 +125,7 @@ def procs_with(text: str) -> list[psutil.Process]:
         try:
             if p.info["pid"] == me or p.info["status"] == psutil.STATUS_ZOMBIE:
                 continue
-            if text in (p.info["cmdline"] or []):
+            if text in argv_of(p.info["cmdline"]):
                 out.append(p)
         except (psutil.NoSuchProcess, psutil.AccessDenied):
             continue
@@ -306,19 +320,24 @@ class FleetRun:
         return self.proc.returncode
 
     def nodes(self) -> list[psutil.Process]:
-        """The launcher's live child processes (router and nodes)."""
+        """The launcher's live descendant processes that are the router and nodes (not its fork server)."""
         assert self.proc is not None
-        return self.group.descendants(self.proc)
+        out = []
+        for p in self.group.descendants(self.proc):
+            with contextlib.suppress(psutil.NoSuchProcess):
+                if not is_fork_server(p.cmdline()):
+                    out.append(p)
+        return out
 
     def node(self, *words: str) -> psutil.Process:
         """The launcher's child whose command line contains ``words`` consecutively (e.g. "agent", "--id", "3")."""
         n = len(words)
         for p in self.nodes():
             with contextlib.suppress(psutil.NoSuchProcess):
-                cl = p.cmdline()
+                cl = argv_of(p.cmdline())
                 if any(tuple(cl[i:i + n]) == words for i in range(len(cl) - n + 1)):
                     return p
-        raise LookupError(f"no child with {' '.join(words)!r} in {[p.cmdline() for p in self.nodes()]}")
+        raise LookupError(f"no child with {' '.join(words)!r} in {[argv_of(p.cmdline()) for p in self.nodes()]}")
 
 
 @contextlib.contextmanager
