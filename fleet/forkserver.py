@@ -23,6 +23,7 @@ the launcher starts that node as a fresh interpreter.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import select
@@ -150,6 +151,10 @@ def _serve(req_r: int, resp_w: int, title: str, *, launcher_pid: int) -> None:
         pass
     try:
         _warm()
+        # what is here now is shared with every child copy-on-write: kept out of the collector, whose
+        # passes would otherwise write to every page of it in each child (RSS growth, not a leak)
+        gc.collect()
+        gc.freeze()
         _send(resp_w, {"ready": True})
     except BaseException as exc:  # noqa: BLE001
         _send(resp_w, {"error": f"{type(exc).__name__}: {exc}"})
