@@ -80,6 +80,7 @@ class NetemNode:
         # its pose of that step (its bundle was lost: plant.node.RESEND_S)
         self.sent_bundles: dict[int, tuple[int, bytes]] = {}
         self.repeats = 0
+        self.late_members = 0  # lockstep: empty bundles for poses of steps closed without their agent
         self.lose = lose_once_from_env(role="netem")
         self.pending_cfg: list[wire.NetemConfig] = []
         self.last_stats = 0.0
@@ -233,6 +234,22 @@ class NetemNode:
             return
         self.rx_pubs[dst].put(payload)
 
+    def _late_member(self, a: int, step: int) -> None:
+        """Lockstep: a pose of a step this node closed without agent ``a``. The plant took the agent
+        back at that step (a rejoin after a crash or a freeze) and announced it, but the other agents'
+        poses of the step came here before the announcement (they travel by other paths). Their
+        poses of that step are delivered; ``a`` gets an empty bundle for it, so it answers and the
+        barrier moves on (seen: a restarted agent waiting for that bundle, the plant for its tau, for
+        good). An unscheduled rejoin is not exact anyway; ``a`` is a member from the next step."""
+        if not self.late_members:
+            print(f"fleet netem: agent {a + 1}'s pose of step {step} came after the step was closed without it "
+                  "(taken back by the plant before its announcement came here): an empty bundle for it",
+                  file=sys.stderr, flush=True)
+        self.late_members += 1
+        payload = wire.encode(wire.PoseBundle(dst=a + 1, step=step, t=step * self.run.h, poses=()))
+        self.sent_bundles[a] = (step, payload)
+        self.rx_pubs[a].put(payload)
+
     def run_lockstep(self) -> int:
         h = self.run.h
         held: dict[int, dict[int, wire.Pose]] = {}
@@ -249,6 +266,8 @@ class NetemNode:
                     # a pose repeated for a step already delivered: the agent never got its bundle (lost)
                     self.rx_pubs[p.src - 1].put(sent[1])
                     self.repeats += 1
+                else:
+                    self._late_member(p.src - 1, p.step)
             self._drain_states(lockstep=True)
             while not self.stop:
                 live = self._members(self.k)
