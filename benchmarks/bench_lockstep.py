@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_realtime import role_of  # noqa: E402
 from helpers_proc import PAPER, FleetRun, ProcGroup, free_port, node_argv, wait_until, zenoh_client  # noqa: E402
 
 
@@ -105,11 +106,7 @@ def lockstep_run(rate: float, steps: int, tmp: Path) -> dict:
         with zenoh_client(fr.endpoint) as s:
             cw = ClockWatch(s, fr.run_id)
             for p in fr.nodes():
-                cl = p.cmdline()
-                role = "router" if "fleet.router" in cl else cl[cl.index("fleet.cli") + 1]
-                if role == "agent":
-                    role += cl[cl.index("--id") + 1]
-                names[p.pid] = role
+                names[p.pid] = role_of(p.cmdline())
                 procs[p.pid] = p
             skip = int(min(rate, steps / 4))  # steady state: after the first sim second (or quarter)
             base_cpu = cpu_seconds(procs)

@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from helpers_proc import PAPER, FleetRun  # noqa: E402
+from helpers_proc import PAPER, FleetRun, argv_of  # noqa: E402
 
 SPACING = 10.0
 
@@ -69,6 +69,7 @@ def ring_scenario(n: int, t_end: float, rate: float, speed: float = 1.5) -> str:
 
 
 def role_of(cmdline: list[str]) -> str:
+    cmdline = argv_of(cmdline)  # a node forked by the fork server shows its command line as one title
     if "fleet.router" in cmdline:
         return "router"
     role = cmdline[cmdline.index("fleet.cli") + 1]

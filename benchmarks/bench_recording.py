@@ -28,6 +28,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
 PAPER = ROOT / "scenarios" / "paper.toml"
 FLEET = [sys.executable, "-m", "fleet.cli"]
 
@@ -58,11 +59,12 @@ def engine_part(tmp: Path) -> dict:
 def _sample_recorder_rss(proc: subprocess.Popen, out: list[tuple[float, int]]) -> None:
     """Every 0.5 s: (time, RSS bytes) of the launcher's recorder child, until the launcher exits."""
     import psutil
+    from helpers_proc import argv_of
 
     while proc.poll() is None:
         try:
             for c in psutil.Process(proc.pid).children(recursive=True):
-                if "record" in c.cmdline()[3:4]:
+                if "record" in argv_of(c.cmdline())[3:4]:  # (a forked node: one title)
                     out.append((time.monotonic(), c.memory_info().rss))
         except psutil.Error:
             pass
