@@ -7,6 +7,7 @@ samples to their own loop (never compute in callbacks), and call the core's pure
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import signal
 import threading
@@ -44,6 +45,50 @@ def lose_once_from_env(*, role: str, ident: int = 0, environ: dict[str, str] | N
         if node == (role if role != "agent" else f"agent{ident}"):
             out.add((what, int(step)))
     return out
+
+
+class BackgroundPriority:
+    """A node that must not delay the fleet (the recorder) runs behind it: CPU it takes only when the
+    fleet's nodes do not want it, unless it falls behind.
+
+    Linux schedules a session's processes as one group (autogroup, ``/proc/self/autogroup``) and
+    every node is its own session, so a plain ``nice`` orders threads only inside the recorder's own
+    group; the group's nice is what the fleet feels. :meth:`behind` (True: the backlog is past its
+    bound) sets the group's nice to 0 so the recorder gets a fair share and its memory stays bounded;
+    False puts it back to ``nice``. Raising a group's nice needs no privilege, and neither does
+    setting it back to 0 (``sched(7)``); the kernel takes at most ten such changes a second from an
+    unprivileged process, so a refused change is tried again at the next call. Without autogroup
+    (or where /proc refuses) it is a no-op, and says so in :attr:`how`.
+    """
+
+    PATH = "/proc/self/autogroup"
+
+    def __init__(self, *, nice: int = 19) -> None:
+        """``nice``: the group's nice while the node keeps up (0..19)."""
+        if not 0 <= nice <= 19:
+            raise ValueError(f"nice: 0..19, got {nice}")
+        self.nice = nice
+        self.current: int | None = None
+        self.how = "autogroup" if os.path.exists(self.PATH) else "none (no autogroup)"
+        self.changes = 0
+        self._set(nice)
+
+    def _set(self, nice: int) -> None:
+        if self.current == nice or self.how != "autogroup":
+            return
+        try:
+            with open(self.PATH, "w") as f:
+                f.write(str(nice))
+        except OSError as exc:  # EAGAIN: the kernel's rate limit (try again next time); EPERM, EACCES: no
+            if exc.errno not in (errno.EAGAIN, errno.EBUSY):
+                self.how = f"none ({exc.strerror})"
+            return
+        self.current = nice
+        self.changes += 1
+
+    def behind(self, late: bool) -> None:
+        """Fair share while ``late`` (its backlog past the node's bound), background otherwise."""
+        self._set(0 if late else self.nice)
 
 
 def child_env(env: dict[str, str] | None = None) -> dict[str, str]:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import queue
 import sys
 import time
@@ -47,6 +48,14 @@ RUN_VALUE_OPTIONS = ("--run", "--controller", "--case", "--reference", "--t-end"
                      "--netem", "--stale", "--time-mode", "--input-delay", "--fault")
 #: wire leaves published once per control step by each vessel (counted by step number)
 PER_STEP_LEAVES = ("state", "tau", "tx", "rx")
+#: the loop's wake-up period, s: it drains what arrived meanwhile
+BATCH_S = 0.05
+#: messages between two sched_yield()s (~0.3 ms of work): the scheduler lets a running task finish
+#: its slice (ms) before a woken one of equal rank, so the recorder hands the CPU back often
+YIELD_EVERY = 8
+#: a backlog past this many messages (~10 MB) gives the recorder its fair share of the CPU until it
+#: is below a tenth of it; below, it runs behind the fleet (`fleet.nodeutil.BackgroundPriority`)
+LATE_PENDING = 20_000
 
 
 def _rss() -> int:
@@ -107,6 +116,8 @@ class Recorder:
         self.first_step = self.last_step = -1
         self.rss_first: int | None = None
         """RSS (bytes) when the first state arrived: against the end, the recorder's memory growth"""
+        self.late_spells = 0
+        """how many times the backlog passed LATE_PENDING (the recorder then took its fair share)"""
         self._pending: dict[int, np.ndarray] = {}
         self._pending_n: dict[int, int] = {}
         self._traj = None
@@ -183,6 +194,14 @@ class Recorder:
                 if self._reference_all is not None:
                     eta_d = self._reference_all(self._traj, self.run.offsets, float(msg.t))[:, 0]
                 self.w.scene(t=msg.t, eta=rows, eta_d=eta_d)
+
+    def late(self, pending: int, *, fair: bool) -> bool:
+        """Is the recorder behind, with ``pending`` messages waiting? Past LATE_PENDING it is, and
+        stays so (``fair``: it has its fair share now) until the backlog is below a tenth of that."""
+        if pending > LATE_PENDING:
+            self.late_spells += 0 if fair else 1
+            return True
+        return fair and pending > LATE_PENDING // 10
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         try:
@@ -265,6 +284,10 @@ def parser() -> argparse.ArgumentParser:
                         "plant's own wall_s and diverged go into the recording (else the recorder's estimate)")
     p.add_argument("--foxglove", type=port_or_zero, nargs="?", const=8765, default=None, metavar="PORT",
                    help="also serve the channels live to Foxglove at ws://127.0.0.1:PORT (default 8765; loopback only)")
+    p.add_argument("--nice", type=int, default=19, choices=range(20), metavar="0..19",
+                   help="the recorder's scheduling group's nice while it keeps up (Linux autogroup; default 19: "
+                        "it runs on CPU the fleet leaves; 0: a fair share always). Past a backlog of "
+                        f"{LATE_PENDING} messages it takes its fair share until it has caught up")
     p.add_argument("--ident", default="0", help="this recorder's liveliness ident (logger/<ident>)")
     add_zenoh_args(p)
     return p
@@ -345,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.file is None and args.foxglove is None:
         ap.error("give FILE.mcap, --foxglove PORT, or both")
-    from fleet.nodeutil import RUN_INFO_TIMEOUT_S, StopFlag
+    from fleet.nodeutil import RUN_INFO_TIMEOUT_S, BackgroundPriority, StopFlag
     from fleet.scenario import ScenarioError, read_scenario_text
 
     stop = StopFlag()
@@ -401,19 +424,23 @@ def main(argv: list[str] | None = None) -> int:
             if writer is None:
                 return 1
         rec = Recorder(writer, run_id=args.run, n=run.n if run is not None else 64, run=run)
+        prio = BackgroundPriority(nice=args.nice)
         try:
             live = f"; live in Foxglove at ws://127.0.0.1:{writer.live_port}" if writer.live_port else ""
             print(f"fleet record: recording run {args.run} to {args.file}{live}", file=sys.stderr, flush=True)
             next_flush = time.monotonic() + args.flush_s
             while not stop:
-                item = inbox.get(timeout=0.05)
-                if item is not None:
-                    rec.on_message(*item)
-                    for j, (k, p) in enumerate(inbox.drain()):
-                        rec.on_message(k, p)
-                        if j % 256 == 255 and time.monotonic() >= next_flush:  # a backlog: keep the bound
+                stop.wait(BATCH_S)  # wake in batches, not once per message: fewer switches beside the fleet
+                for j, (k, p) in enumerate(inbox.drain()):
+                    rec.on_message(k, p)
+                    if j % YIELD_EVERY == YIELD_EVERY - 1:
+                        os.sched_yield()  # a fleet node woken on this CPU runs now, not at the end of our slice
+                    if j % 256 == 255:
+                        prio.behind(late=rec.late(inbox.pending(), fair=prio.current == 0))
+                        if time.monotonic() >= next_flush:  # a backlog: keep the bound
                             writer.flush()
                             next_flush = time.monotonic() + args.flush_s
+                prio.behind(late=rec.late(inbox.pending(), fair=prio.current == 0))
                 while True:
                     try:
                         rec.on_liveliness(*alive.get_nowait())
@@ -438,7 +465,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"fleet record: {args.file} written ({size} bytes, {sum(writer.counts.values())} messages); per-step "
           f"messages missing: {lost}; malformed dropped: {sum(counts['dropped'].values())}; "
           f"cpu {ru.ru_utime + ru.ru_stime:.3f} s, max rss {ru.ru_maxrss} KiB, rss at the first state "
-          f"{(rec.rss_first or 0) // 1024} KiB, at the end {_rss() // 1024} KiB", file=sys.stderr)
+          f"{(rec.rss_first or 0) // 1024} KiB, at the end {_rss() // 1024} KiB; priority: {prio.how} nice "
+          f"{prio.nice}, fell behind {rec.late_spells} times", file=sys.stderr)
     return 0
 
 

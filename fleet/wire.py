@@ -598,6 +598,10 @@ class FifoInbox:
         except queue.Empty:
             return None
 
+    def pending(self) -> int:
+        """How many payloads wait (approximate while callbacks put)."""
+        return self._q.qsize()
+
     def drain(self) -> list[tuple[str, bytes]]:
         """Everything pending now, without blocking."""
         out = []
