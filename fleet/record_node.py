@@ -56,6 +56,10 @@ YIELD_EVERY = 8
 #: a backlog past this many messages (~10 MB) gives the recorder its fair share of the CPU until it
 #: is below a tenth of it; below, it runs behind the fleet (`fleet.nodeutil.BackgroundPriority`)
 LATE_PENDING = 20_000
+#: ... or a state written this long (wall s) after the plant published it: a backlog outside this
+#: process too (the socket, the router's queue: a router drops what a slow subscriber's link cannot
+#: take). The plant's and the recorder's clocks are compared: on two hosts, their offset counts.
+LATE_S = 0.25
 
 
 def _rss() -> int:
@@ -116,6 +120,8 @@ class Recorder:
         self.first_step = self.last_step = -1
         self.rss_first: int | None = None
         """RSS (bytes) when the first state arrived: against the end, the recorder's memory growth"""
+        self.lag = 0.0
+        """the largest wall-clock lag (s) of a state since the last :meth:`late`: written - published"""
         self.late_spells = 0
         """how many times the backlog passed LATE_PENDING (the recorder then took its fair share)"""
         self._pending: dict[int, np.ndarray] = {}
@@ -165,8 +171,10 @@ class Recorder:
             self.w.raw(topic="/raw/" + tail, msg=msg, t=self.t if t is None else float(t))
 
     def _state(self, msg: wire.VesselState) -> None:
+        now = time.time()
         self.w.truth(vessel=msg.vessel, step=msg.step, t=msg.t, wall=msg.wall, eta=list(msg.eta), nu=list(msg.nu),
-                     eta_meas=list(msg.eta_meas), nu_meas=list(msg.nu_meas), written=time.time())
+                     eta_meas=list(msg.eta_meas), nu_meas=list(msg.nu_meas), written=now)
+        self.lag = max(self.lag, now - msg.wall)
         if self.first_wall is None:
             self.rss_first = _rss()
         if self.first_wall is None or msg.step < self.first_step:
@@ -196,12 +204,15 @@ class Recorder:
                 self.w.scene(t=msg.t, eta=rows, eta_d=eta_d)
 
     def late(self, pending: int, *, fair: bool) -> bool:
-        """Is the recorder behind, with ``pending`` messages waiting? Past LATE_PENDING it is, and
-        stays so (``fair``: it has its fair share now) until the backlog is below a tenth of that."""
-        if pending > LATE_PENDING:
+        """Is the recorder behind, with ``pending`` messages waiting and :attr:`lag` (s, since the
+        last call)? Past LATE_PENDING or LATE_S it is, and stays so (``fair``: it has its fair share
+        now) until both are below a tenth of their bounds. The lag also sees a backlog outside this
+        process (its socket, the router's queue, where the router drops what does not fit)."""
+        lag, self.lag = self.lag, 0.0
+        if pending > LATE_PENDING or lag > LATE_S:
             self.late_spells += 0 if fair else 1
             return True
-        return fair and pending > LATE_PENDING // 10
+        return fair and (pending > LATE_PENDING // 10 or lag > LATE_S / 10)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         try:

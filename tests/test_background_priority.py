@@ -15,7 +15,7 @@ import sys
 import pytest
 
 from fleet.nodeutil import BackgroundPriority
-from fleet.record_node import LATE_PENDING, Recorder
+from fleet.record_node import LATE_PENDING, LATE_S, Recorder
 
 CHILD = r"""
 import json, time
@@ -59,6 +59,7 @@ def test_nice_out_of_range_is_refused():
 def test_late_has_hysteresis():
     rec = Recorder.__new__(Recorder)  # only the backlog rule: no writer needed
     rec.late_spells = 0
+    rec.lag = 0.0
     low = LATE_PENDING // 10
     assert not rec.late(LATE_PENDING, fair=False)  # at the bound: still keeping up
     assert rec.late(LATE_PENDING + 1, fair=False)  # past it: behind (one spell)
@@ -66,4 +67,19 @@ def test_late_has_hysteresis():
     assert not rec.late(low, fair=True)
     assert not rec.late(low + 1, fair=False)  # in the background again: the upper bound rules
     assert rec.late(LATE_PENDING + 1, fair=True)  # already fair: not a new spell
+    assert rec.late_spells == 1
+
+
+def test_late_by_lag_has_hysteresis_and_is_reset():
+    rec = Recorder.__new__(Recorder)
+    rec.late_spells = 0
+    rec.lag = LATE_S * 1.01  # a state written after its bound: a backlog somewhere on its way
+    assert rec.late(0, fair=False)
+    assert rec.lag == 0.0  # each call judges the lag seen since the one before
+    rec.lag = LATE_S / 5
+    assert rec.late(0, fair=True)  # fair until below a tenth
+    rec.lag = LATE_S / 20
+    assert not rec.late(0, fair=True)
+    rec.lag = LATE_S / 2
+    assert not rec.late(0, fair=False)  # in the background again: the upper bound rules
     assert rec.late_spells == 1
