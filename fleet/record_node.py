@@ -14,7 +14,8 @@ The run (the scenario's text and the resolved options, kept in the file for `fle
 ``--wait S`` also waits for a router that is not up yet, so a recorder started before the fleet
 records it from its first step.
 
-SIGTERM or SIGINT: the node writes what it has received and finalises the file (exit 0). After
+SIGTERM or SIGINT: the node takes what is still on its way (until the stream is quiet for
+STOP_QUIET_S, at most STOP_DRAIN_S), writes it and finalises the file (exit 0). After
 SIGKILL the file is readable (`fleet report --partial`) up to its last complete chunk: a chunk is
 closed every FLUSH_S (1 s) of wall time or CHUNK_BYTES of records, whichever comes first.
 
@@ -60,6 +61,10 @@ LATE_PENDING = 20_000
 #: process too (the socket, the router's queue: a router drops what a slow subscriber's link cannot
 #: take). The plant's and the recorder's clocks are compared: on two hosts, their offset counts.
 LATE_S = 0.25
+#: at a stop, messages are still taken until none came for STOP_QUIET_S, for at most STOP_DRAIN_S
+#: (wall s): a recorder behind the fleet has some in flight when the fleet ends
+STOP_QUIET_S = 0.3
+STOP_DRAIN_S = 3.0
 
 
 def _rss() -> int:
@@ -295,10 +300,12 @@ def parser() -> argparse.ArgumentParser:
                         "plant's own wall_s and diverged go into the recording (else the recorder's estimate)")
     p.add_argument("--foxglove", type=port_or_zero, nargs="?", const=8765, default=None, metavar="PORT",
                    help="also serve the channels live to Foxglove at ws://127.0.0.1:PORT (default 8765; loopback only)")
-    p.add_argument("--nice", type=int, default=19, choices=range(20), metavar="0..19",
-                   help="the recorder's scheduling group's nice while it keeps up (Linux autogroup; default 19: "
-                        "it runs on CPU the fleet leaves; 0: a fair share always). Past a backlog of "
-                        f"{LATE_PENDING} messages it takes its fair share until it has caught up")
+    p.add_argument("--nice", type=int, default=0, choices=range(20), metavar="0..19",
+                   help="the recorder's scheduling group's nice while it keeps up (Linux autogroup; default 0: a "
+                        "fair share; 19: it runs on CPU the fleet leaves, which halves its effect on realtime "
+                        "jitter but, on a saturated machine, can starve its receiving so that the router drops "
+                        f"messages to it: the file's counts say so). Behind (a backlog of {LATE_PENDING} messages "
+                        f"or a state {LATE_S:g} s late) it takes its fair share until it has caught up")
     p.add_argument("--ident", default="0", help="this recorder's liveliness ident (logger/<ident>)")
     add_zenoh_args(p)
     return p
@@ -460,6 +467,20 @@ def main(argv: list[str] | None = None) -> int:
                 if time.monotonic() >= next_flush:
                     writer.flush()
                     next_flush = time.monotonic() + args.flush_s
+            # stopped: what is still on its way (its socket, the router's queue) comes in first, with a
+            # fair share of the CPU (a fleet that has ended sends nothing new: the stream goes quiet)
+            end, last = time.monotonic() + STOP_DRAIN_S, time.monotonic()
+            while time.monotonic() < end:
+                prio.behind(late=True)
+                batch = inbox.drain()
+                for k, p in batch:
+                    rec.on_message(k, p)
+                if batch:
+                    last = time.monotonic()
+                elif time.monotonic() - last >= STOP_QUIET_S:
+                    break
+                else:
+                    time.sleep(0.02)
             lsub.undeclare()
             sub.undeclare()
             for k, p in inbox.drain():  # what arrived before the subscriber went
