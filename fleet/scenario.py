@@ -22,7 +22,7 @@ import numpy as np
 
 from agents.controllers import initial_state, pack_gains
 from agents.vectors import GAINS
-from fleet.formation import is_connected, laplacian, slot_offsets, undirected_edges
+from fleet.formation import laplacian, slot_offsets, undirected_edges
 from fleet.reference import Trajectory
 from plant.params import FleetPlantArrays, VesselParams
 from plant.vectors import DISTURBANCE
@@ -800,13 +800,17 @@ def configure(
             + ", ".join(f"{phz / k:g}" for k in (1, 2, 5, 10, 20)) + " Hz")
     samples = t_end * chz
     if not samples > 0.5:  # RunSpec.steps = round(t_end * control_hz) >= 1
+        if control_hz is not None and t_opt != "--t-end":  # the rate given on the command line made it so
+            raise ScenarioError(f"{c_opt}: {chz:g} Hz gives no control sample in {t_end:g} s ({t_opt}); the run "
+                                f"needs a control rate >= {1 / t_end:g} Hz (one period within t_end)")
         raise ScenarioError(f"{t_opt}: {t_end:g} s at {chz:g} Hz is no control sample; the run needs "
                             f"t_end >= {1 / chz:g} s (one control period)")
     need = samples * sc.n * RECORD_BYTES_PER_VESSEL_STEP
     limit = max_record_bytes()
     if need > limit:
+        opt = c_opt if control_hz is not None and t_opt != "--t-end" else t_opt  # the one given made it so
         raise ScenarioError(
-            f"{t_opt}: {t_end:g} s at {chz:g} Hz is {samples:.3g} control samples x {sc.n} vessels: recording "
+            f"{opt}: {t_end:g} s at {chz:g} Hz is {samples:.3g} control samples x {sc.n} vessels: recording "
             f"them needs {_size(need)}, above the limit of {_size(limit)} (shorten --t-end, lower "
             "--control-rate, or raise the limit with FLEET_MAX_RECORD_GIB)")
     if seed is not None and (isinstance(seed, bool) or not 0 <= int(seed) <= SEED_MAX):

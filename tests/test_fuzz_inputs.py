@@ -15,7 +15,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from fleet import options, wire
@@ -308,6 +308,7 @@ def test_run_id(text):
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(option=st.sampled_from(["--t-end", "--control-rate", "--seed"]), value=option_text)
+@example(option="--control-rate", value="0.015625")  # found by hypothesis: the error named the file's t_end
 def test_sim_parser(option, value):
     """`fleet sim`'s parser: a value, or exit 2 naming the option (the scenario is resolved too: its
     error is exit 2 naming the option; no run is started here)."""
