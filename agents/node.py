@@ -20,7 +20,7 @@ from agents.controllers import THETA, VARTHETA, VHAT, controller_step
 from agents.neighbours import NeighbourTable
 from fleet import keys, wire
 from fleet.closedloop import reference_all
-from fleet.nodeutil import StopFlag, lose_once_from_env, node_parser, wait_matching
+from fleet.nodeutil import NodeOptions, StopFlag, lose_once_from_env, node_parser, wait_matching
 from fleet.reference import pack
 from fleet.runspec import run_spec_from_args, stale_from_run
 from fleet.scenario import ScenarioError
@@ -61,12 +61,15 @@ class DelayWindow:
 
 
 class AgentNode:
-    def __init__(self, session, run, args, stop: StopFlag) -> None:
-        self.s, self.run, self.args, self.stop = session, run, args, stop
-        self.rid, self.mode = args.run, args.time_mode
+    def __init__(self, session, run, opts: NodeOptions, stop: StopFlag) -> None:
+        """``run``: the `RunSpec`; ``opts``: the node's options (``opts.ident``: its vessel, 1-based)."""
+        if not 1 <= opts.ident <= run.n:
+            raise ValueError(f"ident: a vessel of 1..{run.n}, got {opts.ident}")
+        self.s, self.run, self.opts, self.stop = session, run, opts, stop
+        self.rid, self.mode = opts.run, opts.time_mode
         n = run.n
         self.n = n
-        self.me = args.id - 1
+        self.me = opts.ident - 1
         i = self.me
         sc = run.scenario
         self.state = run.state0[i : i + 1].copy()
@@ -179,9 +182,7 @@ class AgentNode:
             v_hat=wire.vec(v_hat),
         ))
         self._sent_tau = (st.step, payload)
-        if ("tau", st.step) in self.lose:
-            self.lose.discard(("tau", st.step))
-        else:
+        if not self.lose.take("tau", st.step):
             self.tau_pub.put(payload)
         if self.mode == "realtime" and st.wall > 0:
             self.latency.append(time.time() - st.wall)
@@ -189,12 +190,12 @@ class AgentNode:
 
     def _telemetry(self, st, tau, diag, w) -> None:
         if self.mode == "lockstep":
-            every = max(1, int(round(self.run.control_hz / max(self.args.telemetry_hz, 1e-9))))
+            every = max(1, int(round(self.run.control_hz / max(self.opts.telemetry_hz, 1e-9))))
             if st.step % every:
                 return
         else:
             now = time.monotonic()
-            if now - self.last_tel < 1.0 / self.args.telemetry_hz:
+            if now - self.last_tel < 1.0 / self.opts.telemetry_hz:
                 return
             self.last_tel = now
         ages = self.table.ages(t=st.t)
@@ -227,7 +228,7 @@ class AgentNode:
 
     def start(self) -> bool:
         self.warm_up()
-        ok = wait_matching([self.tx_pub, self.tau_pub], timeout=self.args.start_timeout, stop=self.stop)
+        ok = wait_matching([self.tx_pub, self.tau_pub], timeout=self.opts.start_timeout, stop=self.stop)
         self._fetch_formation()
         self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="agent", ident=self.me + 1))
         return ok
@@ -291,9 +292,7 @@ class AgentNode:
                 src=self.me + 1, step=k, t=st.t, seq=k, eta=st.eta_meas, nu=st.nu_meas, wall=time.time(),
                 plant_wall=st.wall))
             self._sent_pose = (k, pose)
-            if ("pose", k) in self.lose:
-                self.lose.discard(("pose", k))
-            else:
+            if not self.lose.take("pose", k):
                 self.tx_pub.put(pose)
             b = self._next_bundle(k)
             if b is None:
@@ -377,10 +376,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fleet agent: --id must be in 1..{run.n}", file=sys.stderr)
         return 2
     with open_session(config_from_args(args)) as s:
-        node = AgentNode(s, run, args, stop)
+        node = AgentNode(s, run, NodeOptions.from_args(args), stop)
         if not node.start():
             print("fleet agent: plant/netem subscribers not found", file=sys.stderr)
-        return node.run_lockstep() if node.mode == "lockstep" else node.run_realtime()
+        rc = node.run_lockstep() if node.mode == "lockstep" else node.run_realtime()
+        if node.repeats:  # the plant's repeat protocol (plant.node.RESEND_S): counted there too
+            print(f"fleet agent {args.id}: {node.repeats} repeated state(s) answered with what it had sent",
+                  file=sys.stderr, flush=True)
+        return rc
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ Foundation: numpy only, no project import.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,8 +97,3 @@ class NamedVector:
             dflt = "required" if e.default is None else f"{e.default:g}"
             lines.append(f"| {idx} | {e.name} | {e.size} | {e.unit} | {dflt} | {e.doc} |")
         return "\n".join(lines)
-
-
-def with_names(vector: NamedVector, values: Mapping[str, object]) -> np.ndarray:
-    """`NamedVector.pack` from a mapping (a table read from a file, say)."""
-    return vector.pack(**dict(values))

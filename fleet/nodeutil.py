@@ -13,6 +13,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import zenoh
 
@@ -31,10 +32,26 @@ LAUNCHER_ENV = "FLEET_LAUNCHER_PID"  # set by a launcher for its nodes: their pa
 PARENT_POLL_S = 0.5  # how often a node started by a launcher checks that its launcher still lives
 
 
-def lose_once_from_env(*, role: str, ident: int = 0, environ: dict[str, str] | None = None) -> set[tuple[str, int]]:
-    """The messages this node is to leave out once (``FLEET_LOSE_ONCE``, see LOSE_ONCE_ENV): a set of
-    (what, step) for ``role`` (``plant``, ``netem`` or ``agent``) and ``ident`` (the agent's id, 1-based).
-    A malformed entry raises ValueError naming it (a fault asked for and not made is no test)."""
+class LoseOnce:
+    """The messages one node is to leave out once (LOSE_ONCE_ENV), as (what, step) pairs."""
+
+    __slots__ = ("pending",)
+
+    def __init__(self, pending: set[tuple[str, int]]) -> None:
+        self.pending = set(pending)
+
+    def take(self, what: str, step: int) -> bool:
+        """True if message ``what`` of step ``step`` is to be left out (then it is forgotten: once)."""
+        if not self.pending or (what, step) not in self.pending:
+            return False
+        self.pending.discard((what, step))
+        return True
+
+
+def lose_once_from_env(*, role: str, ident: int = 0, environ: dict[str, str] | None = None) -> LoseOnce:
+    """The messages this node is to leave out once (``FLEET_LOSE_ONCE``, see LOSE_ONCE_ENV): the
+    (what, step) pairs for ``role`` (``plant``, ``netem`` or ``agent``) and ``ident`` (the agent's id,
+    1-based). A malformed entry raises ValueError naming it (a fault asked for and not made is no test)."""
     text = (os.environ if environ is None else environ).get(LOSE_ONCE_ENV, "")
     out: set[tuple[str, int]] = set()
     for entry in filter(None, (e.strip() for e in text.split(","))):
@@ -44,7 +61,7 @@ def lose_once_from_env(*, role: str, ident: int = 0, environ: dict[str, str] | N
             raise ValueError(f"{LOSE_ONCE_ENV}: {entry!r} is not NODE:WHAT@STEP (e.g. agent2:tau@5)")
         if node == (role if role != "agent" else f"agent{ident}"):
             out.add((what, int(step)))
-    return out
+    return LoseOnce(out)
 
 
 class BackgroundPriority:
@@ -134,6 +151,53 @@ def die_with_parent(sig: int = signal.SIGKILL):
     return preexec
 
 
+@dataclass(frozen=True, kw_only=True)
+class NodeOptions:
+    """What a node takes besides its `RunSpec`: the options of :func:`node_parser`, typed
+    (:meth:`from_args` reads them off a parsed command line; a script builds one directly)."""
+
+    run: str = "default"
+    """run id: every key lives under fleet/<run>/"""
+    time_mode: str = "lockstep"
+    """"lockstep" (deterministic, sim time) or "realtime" (wall clock)"""
+    forever: bool = False
+    """run until stopped (the plant ignores t_end and keeps a ring buffer)"""
+    pace: float = 0.0
+    """lockstep: at most this many times real time (0: as fast as possible; the result is the same)"""
+    telemetry_hz: float = 20.0
+    """telemetry rate, Hz (sim Hz in lockstep, wall Hz in realtime)"""
+    start_timeout: float = 120.0
+    """s to wait for the other nodes"""
+    netem: str | None = None
+    """the --netem link spec text (None: the scenario's [netem] table)"""
+    stale: str | None = None
+    """the --stale policy given (None: the scenario's)"""
+    faults: tuple[str, ...] = ()
+    """the --fault entries given"""
+    ident: int = 0
+    """an agent's vessel id, 1-based (0: not an agent)"""
+    result: str | None = None
+    """the plant's --result FILE.npz (None: none written)"""
+
+    def __post_init__(self) -> None:
+        if self.time_mode not in ("lockstep", "realtime"):
+            raise ValueError(f"time_mode: 'lockstep' or 'realtime', got {self.time_mode!r}")
+        if not self.start_timeout > 0:
+            raise ValueError(f"start_timeout: must be > 0 s, got {self.start_timeout!r}")
+        if not self.telemetry_hz > 0:
+            raise ValueError(f"telemetry_hz: must be > 0 Hz, got {self.telemetry_hz!r}")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> NodeOptions:
+        """The options of a command line parsed by :func:`node_parser` (a node's own extra options,
+        ``--id`` and ``--result``, when it has them)."""
+        return cls(run=args.run, time_mode=args.time_mode, forever=bool(args.forever), pace=float(args.pace or 0.0),
+                   telemetry_hz=float(args.telemetry_hz), start_timeout=float(args.start_timeout),
+                   netem=getattr(args, "netem", None), stale=getattr(args, "stale", None),
+                   faults=tuple(getattr(args, "fault", None) or ()), ident=int(getattr(args, "id", 0) or 0),
+                   result=getattr(args, "result", None))
+
+
 def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """The options every node takes: the run's options (as `fleet sim`), the run id, the mode, zenoh flags."""
     from fleet.options import pace_value, positive_seconds, rate_hz, run_id
@@ -141,14 +205,14 @@ def node_parser(prog: str, description: str) -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog=prog, description=description)
     add_run_options(p)
-    p.add_argument("--run", type=run_id, default="default", help="run id: every key lives under fleet/<run>/")
-    p.add_argument("--time-mode", default="lockstep", choices=("lockstep", "realtime"), dest="time_mode",
+    p.add_argument("--run", type=run_id, default=NodeOptions.run, help="run id: every key lives under fleet/<run>/")
+    p.add_argument("--time-mode", default=NodeOptions.time_mode, choices=("lockstep", "realtime"), dest="time_mode",
                    help="lockstep (deterministic, sim time) or realtime (wall clock)")
     p.add_argument("--forever", action="store_true", help="run until stopped (ignore t_end; the plant keeps a ring buffer)")
-    p.add_argument("--pace", type=pace_value, default=0.0, metavar="X",
+    p.add_argument("--pace", type=pace_value, default=NodeOptions.pace, metavar="X",
                    help="lockstep: at most X times real time (0 = as fast as possible; the result is the same)")
-    p.add_argument("--telemetry-hz", type=rate_hz, default=20.0, help="telemetry rate (sim Hz in lockstep, wall Hz in realtime)")
-    p.add_argument("--start-timeout", type=positive_seconds, default=120.0, help="s to wait for the other nodes")
+    p.add_argument("--telemetry-hz", type=rate_hz, default=NodeOptions.telemetry_hz, help="telemetry rate (sim Hz in lockstep, wall Hz in realtime)")
+    p.add_argument("--start-timeout", type=positive_seconds, default=NodeOptions.start_timeout, help="s to wait for the other nodes")
     add_zenoh_args(p)
     return p
 

@@ -156,19 +156,17 @@ def run_engine(run, spec, *, note=None):
     return res, metrics_of(res, run)
 
 
-def run_info_of(*, run, text: str, source: str, args):
+def run_info_of(*, run, text: str, source: str, opts):
     """The run's description for the wire (`fleet.wire.RunInfo`, the plant's ``keys.run_info`` answer):
-    the scenario's text and the resolved options of ``run`` (a RunSpec) with the node options ``args``
-    holds (--netem, --stale, --fault, --time-mode, --pace, --forever)."""
+    the scenario's text and the resolved options of ``run`` (a RunSpec) with the node options ``opts``
+    (a `fleet.nodeutil.NodeOptions`: netem, stale, faults, time_mode, pace, forever)."""
     from fleet import wire
 
     return wire.RunInfo(
         scenario_text=text, scenario_source=str(source), controller=run.controller, case=run.case,
         reference=run.reference, t_end=float(run.t_end), control_hz=float(run.control_hz), seed=int(run.seed),
-        input_delay=int(run.input_delay), netem=getattr(args, "netem", None) or None,
-        stale=getattr(args, "stale", None), faults=tuple(getattr(args, "fault", None) or ()),
-        mode=getattr(args, "time_mode", "lockstep"), pace=float(getattr(args, "pace", 0.0) or 0.0),
-        forever=bool(getattr(args, "forever", False)),
+        input_delay=int(run.input_delay), netem=opts.netem or None, stale=opts.stale, faults=tuple(opts.faults),
+        mode=opts.time_mode, pace=float(opts.pace), forever=bool(opts.forever),
     )
 
 

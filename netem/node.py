@@ -24,7 +24,7 @@ import numpy as np
 
 from fleet import keys, wire
 from fleet.linkbus import LinkBus, merge_update
-from fleet.nodeutil import LiveSet, StopFlag, lose_once_from_env, node_parser, wait_matching
+from fleet.nodeutil import LiveSet, NodeOptions, StopFlag, lose_once_from_env, node_parser, wait_matching
 from fleet.runspec import netem_from_args, run_spec_from_args
 from fleet.scenario import ScenarioError, link_schedule
 from fleet.session import config_from_args, declare_lockstep_publisher, open_session
@@ -43,9 +43,10 @@ def spec_text(spec) -> str:
 
 
 class NetemNode:
-    def __init__(self, session, run, args, stop: StopFlag, spec) -> None:
-        self.s, self.run, self.args, self.stop = session, run, args, stop
-        self.rid, self.mode = args.run, args.time_mode
+    def __init__(self, session, run, opts: NodeOptions, stop: StopFlag, spec) -> None:
+        """``run``: the `RunSpec`; ``opts``: the node's options; ``spec``: the fleet's link model."""
+        self.s, self.run, self.opts, self.stop = session, run, opts, stop
+        self.rid, self.mode = opts.run, opts.time_mode
         self.n = run.n
         self.bus = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed,
                            positions=run.scenario.eta0[:, :3])
@@ -221,7 +222,7 @@ class NetemNode:
             dropped_messages=self.tx_dec.dropped + self.cfg_dec.dropped + self.state_dec.dropped)))
 
     def start(self) -> bool:
-        ok = wait_matching(self.rx_pubs, timeout=self.args.start_timeout, stop=self.stop)
+        ok = wait_matching(self.rx_pubs, timeout=self.opts.start_timeout, stop=self.stop)
         self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="netem", ident=0))
         return ok
 
@@ -229,8 +230,7 @@ class NetemNode:
         poses = tuple(d.payload[2] for d in self.bus.deliver(dst=dst, t=t))
         payload = wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses))
         self.sent_bundles[dst] = (step, payload)
-        if (f"bundle{dst + 1}", step) in self.lose:
-            self.lose.discard((f"bundle{dst + 1}", step))
+        if self.lose.take(f"bundle{dst + 1}", step):
             return
         self.rx_pubs[dst].put(payload)
 
@@ -356,9 +356,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fleet netem: {exc}", file=sys.stderr)
         return 2
     with open_session(config_from_args(args)) as s:
-        node = NetemNode(s, run, args, stop, spec)
+        node = NetemNode(s, run, NodeOptions.from_args(args), stop, spec)
         node.start()
-        return node.run_lockstep() if node.mode == "lockstep" else node.run_realtime()
+        rc = node.run_lockstep() if node.mode == "lockstep" else node.run_realtime()
+        if node.repeats or node.late_members:
+            print(f"fleet netem: {node.repeats} bundle(s) sent again for repeated poses, {node.late_members} "
+                  "empty bundle(s) for poses of steps closed without their agent", file=sys.stderr, flush=True)
+        return rc
 
 
 if __name__ == "__main__":

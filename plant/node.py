@@ -23,7 +23,7 @@ import numpy as np
 
 from fleet import keys, wire
 from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all
-from fleet.nodeutil import LiveSet, StopFlag, lose_once_from_env, node_parser, wait_matching
+from fleet.nodeutil import LiveSet, NodeOptions, StopFlag, lose_once_from_env, node_parser, wait_matching
 from fleet.outages import outages_of
 from fleet.reference import pack
 from fleet.runspec import run_info_of, run_spec_from_args
@@ -45,10 +45,11 @@ REALTIME_GRACE = 5.0
 
 
 class PlantNode:
-    def __init__(self, session, run, args, stop: StopFlag, *, info: wire.RunInfo | None = None) -> None:
-        self.s, self.run, self.args, self.stop = session, run, args, stop
-        self.rid = args.run
-        self.mode = args.time_mode
+    def __init__(self, session, run, opts: NodeOptions, stop: StopFlag, *, info: wire.RunInfo | None = None) -> None:
+        """``run``: the `RunSpec`; ``opts``: the node's options; ``info``: what it answers on keys.run_info."""
+        self.s, self.run, self.opts, self.stop = session, run, opts, stop
+        self.rid = opts.run
+        self.mode = opts.time_mode
         n = run.n
         self.n = n
         sc = run.scenario
@@ -241,7 +242,7 @@ class PlantNode:
         i = o.agent
         self.clock_pub.put(wire.encode(wire.Clock(step=self.k_now, t=self.t_sim, wall=time.time(), mode=self.mode,
                                                   paused=self.paused)))  # so the launcher's signal lands
-        deadline = time.monotonic() + self.args.start_timeout
+        deadline = time.monotonic() + self.opts.start_timeout
         back = False
         while not self.stop and time.monotonic() < deadline:
             alive = self._update_dead()
@@ -261,7 +262,7 @@ class PlantNode:
         elif not self.stop:
             self.dead[i] = time.monotonic()
             print(f"fleet plant: agent {i + 1} was not back for its scheduled step (t={self.t_sim:.3f} s) within "
-                  f"{self.args.start_timeout:.0f} s: it stays lost", file=sys.stderr, flush=True)
+                  f"{self.opts.start_timeout:.0f} s: it stays lost", file=sys.stderr, flush=True)
 
     # ---- the run ----------------------------------------------------------------------------
     def publish_states(self, k: int, t: float, meas: np.ndarray) -> None:
@@ -275,18 +276,17 @@ class PlantNode:
                 eta_meas=wire.vec(meas[i, :6]), nu_meas=wire.vec(meas[i, 6:]), paused=self.paused, wall=wall,
             ))
             self.sent_states[i] = payload
-            if (f"state{i + 1}", k) in self.lose:
-                self.lose.discard((f"state{i + 1}", k))
+            if self.lose.take(f"state{i + 1}", k):
                 continue
             self.pubs[i].put(payload)
 
     def wait_start(self) -> bool:
         n = self.n
         need = {("agent", str(i + 1)) for i in range(n)} | {("netem", "0")}
-        ok = self.live.wait_for(lambda live: need <= live, timeout=self.args.start_timeout, stop=self.stop)
+        ok = self.live.wait_for(lambda live: need <= live, timeout=self.opts.start_timeout, stop=self.stop)
         if not ok:
             missing = sorted(need - self.live.snapshot())
-            print(f"fleet plant: nodes not live after {self.args.start_timeout:.0f} s: {missing}", file=sys.stderr)
+            print(f"fleet plant: nodes not live after {self.opts.start_timeout:.0f} s: {missing}", file=sys.stderr)
             return False
         return wait_matching(self.pubs, timeout=10.0, stop=self.stop)
 
@@ -308,9 +308,9 @@ class PlantNode:
             return 1
         self.started = True
         run, n, h = self.run, self.n, self.run.h
-        forever = bool(self.args.forever)
+        forever = self.opts.forever
         steps = run.steps
-        pace = float(getattr(self.args, "pace", 0.0) or 0.0)
+        pace = self.opts.pace
         paced = self.mode == "lockstep" and pace > 0
         pace_period = h / pace if paced else 0.0
         cap = steps  # with --forever: a ring buffer of the last t_end seconds
@@ -399,8 +399,8 @@ class PlantNode:
         kk = min(k, cap)
         first = k - kk  # the oldest recorded step
         order = (np.arange(first, k) % cap) if cap else np.arange(0)
-        if self.args.result:  # written whole, then renamed: a reader never sees a partial file
-            tmp = f"{self.args.result}.part"
+        if self.opts.result:  # written whole, then renamed: a reader never sees a partial file
+            tmp = f"{self.opts.result}.part"
             with open(tmp, "wb") as f:
                 np.savez(
                     f, t=np.arange(first, k) * h, eta=rec["eta"][order], nu=rec["nu"][order],
@@ -411,7 +411,7 @@ class PlantNode:
                     dropped=self.ctrl_dec.dropped + self.cmd_dec.dropped, completed=(k >= steps) or diverged,
                     overruns=self.overruns, late_taus=self.late_taus, resent=self.resent,
                 )
-            os.replace(tmp, self.args.result)
+            os.replace(tmp, self.opts.result)
         return 0 if (k >= steps or diverged or forever) else (0 if self.stop else 1)
 
 
@@ -463,12 +463,13 @@ def main(argv: list[str] | None = None) -> int:
         text = read_scenario_text(args.scenario)
         sc = parse_scenario(text, source=str(args.scenario))
         run = run_spec_from_args(argparse.Namespace(**{**vars(args), "scenario": sc}))
-        info = run_info_of(run=run, text=text, source=str(args.scenario), args=args)
+        opts = NodeOptions.from_args(args)
+        info = run_info_of(run=run, text=text, source=str(args.scenario), opts=opts)
     except (ScenarioError, ValueError) as exc:
         print(f"fleet plant: {exc}", file=sys.stderr)
         return 2
     with open_session(config_from_args(args)) as s:
-        return PlantNode(s, run, args, stop, info=info).run_loop()
+        return PlantNode(s, run, opts, stop, info=info).run_loop()
 
 
 if __name__ == "__main__":

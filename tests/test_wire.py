@@ -514,16 +514,18 @@ def test_run_info_round_trips_the_run(tmp_path):
     import argparse
     from pathlib import Path
 
+    from fleet.nodeutil import NodeOptions
     from fleet.runspec import run_info_of, run_spec_from_args, run_spec_from_info
     from fleet.scenario import read_scenario_text
 
     paper = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
     args = argparse.Namespace(scenario=str(paper), controller="lc", case="noise", reference="shared", t_end=2.5,
                               control_rate=100.0, seed=11, input_delay=1, stale="predict", netem="delay 5ms",
-                              time_mode="lockstep", pace=1.0, forever=False)
+                              time_mode="lockstep", pace=1.0, forever=False, run="default", telemetry_hz=20.0,
+                              start_timeout=120.0)
     run = run_spec_from_args(args)
     info = Decoder(RunInfo).decode(wire.encode(run_info_of(run=run, text=read_scenario_text(paper),
-                                                           source=str(paper), args=args)))
+                                                           source=str(paper), opts=NodeOptions.from_args(args))))
     assert info is not None and info.netem == "delay 5ms" and info.mode == "lockstep"
     back = run_spec_from_info(info)
     for name in ("controller", "case", "reference", "t_end", "control_hz", "plant_hz", "seed", "input_delay"):
