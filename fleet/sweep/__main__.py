@@ -1,0 +1,7 @@
+"""`python -m fleet.sweep` = `fleet sweep`."""
+
+import sys
+
+from fleet.sweep import main
+
+sys.exit(main())
