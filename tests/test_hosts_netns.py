@@ -88,8 +88,11 @@ def test_lockstep_across_hosts_equals_engine(hosts, sim_lockstep, tmp_path, rout
                        routers=routers)
     assert rc == 0, fr.diagnostics()
     diff = trace_diff(tmp_path / "run.npz", sim_lockstep)
-    assert max(diff.values()) == 0.0, diff
     rep = fr.json()
+    # (seen once under more than one busy core: the trace differed; the run's departures, restarts and
+    # the launcher's stderr say whether a session was dropped meanwhile)
+    assert max(diff.values()) == 0.0, (diff, {k: rep.get(k) for k in ("departures", "restarts", "dead_agents")},
+                                       fr.stderr()[-3000:])
     assert rep["processes"] == (7 if routers == "one" else 10)  # + a router on each of b, c, d
     assert rep["dead_agents"] == [] and not rep["diverged"]
     assert f"router=tcp/{hosts.address['a']}:" in fr.stdout()
