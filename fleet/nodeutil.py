@@ -75,7 +75,8 @@ class BackgroundPriority:
     False puts it back to ``nice``. Raising a group's nice needs no privilege, and neither does
     setting it back to 0 (``sched(7)``); the kernel takes at most ten such changes a second from an
     unprivileged process, so a refused change is tried again at the next call. Without autogroup
-    (or where /proc refuses) it is a no-op, and says so in :attr:`how`.
+    (or where /proc refuses), and in a process that is not its session's leader (whose group is,
+    say, the shell's it was started from), it is a no-op, and says so in :attr:`how`.
     """
 
     PATH = "/proc/self/autogroup"
@@ -86,8 +87,18 @@ class BackgroundPriority:
             raise ValueError(f"nice: 0..19, got {nice}")
         self.nice = nice
         self.current: int | None = None
-        self.how = "autogroup" if os.path.exists(self.PATH) else "none (no autogroup)"
         self.changes = 0
+        if not os.path.exists(self.PATH):
+            self.how = "none (no autogroup)"
+        elif os.getsid(0) != os.getpid():  # the group is its session's: a shell's, say; not ours to change
+            self.how = "none (not its own session: the group is shared)"
+        else:
+            self.how = "autogroup"
+            try:
+                with open(self.PATH) as f:  # "/autogroup-123 nice 0"
+                    self.current = int(f.read().split("nice")[1])
+            except (OSError, IndexError, ValueError):
+                self.current = None
         self._set(nice)
 
     def _set(self, nice: int) -> None:

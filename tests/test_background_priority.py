@@ -83,3 +83,22 @@ def test_late_by_lag_has_hysteresis_and_is_reset():
     rec.lag = LATE_S / 2
     assert not rec.late(0, fair=False)  # in the background again: the upper bound rules
     assert rec.late_spells == 1
+
+
+SHARED = r"""
+import json
+from fleet.nodeutil import BackgroundPriority
+before = open("/proc/self/autogroup").read()
+p = BackgroundPriority(nice=19)
+p.behind(late=False)
+print(json.dumps([p.how, p.changes, before == open("/proc/self/autogroup").read()]))
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/autogroup"), reason="this kernel has no autogroup")
+def test_a_shared_group_is_left_alone():
+    """A recorder started from a shell shares the shell's group: renicing it would renice the shell."""
+    r = subprocess.run([sys.executable, "-c", SHARED], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    how, changes, same = json.loads(r.stdout)
+    assert how.startswith("none (not its own session") and changes == 0 and same
