@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, eta_dot_tuple, euler_rate_entries, rotation_zyx_entries
+from fleet.foundation.kinematics import SINGULARITY_COS, PitchSingularityError, eta_dot_tuple, euler_rate_entries, rotation_zyx_entries
 
 
 @njit(cache=True, inline="always")
@@ -61,7 +61,7 @@ def virtual_control(
 ) -> tuple:
     """(v^d, v^d') of eq. (28) with the analytic derivative.
 
-    J^{-1} = blockdiag(R^T, T^{-1}) and (J^{-1})' (`fleet.kinematics.jacobian_inv_dot`) are applied
+    J^{-1} = blockdiag(R^T, T^{-1}) and (J^{-1})' (`fleet.foundation.kinematics.jacobian_inv_dot`) are applied
     block by block in scalar loops (no 6 x 6 matrices, no BLAS call).
     Raises PitchSingularityError at theta = +-90 deg.
     """

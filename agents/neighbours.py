@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fleet.kinematics import eta_dot
+from fleet.foundation.kinematics import eta_dot
 
 POLICIES = ("hold", "predict", "drop")
 

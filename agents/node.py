@@ -18,13 +18,14 @@ import numpy as np
 
 from agents.controllers import THETA, VARTHETA, VHAT, controller_step
 from agents.neighbours import NeighbourTable
-from fleet import keys, wire
-from fleet.closedloop import reference_all
-from fleet.nodeutil import NodeOptions, StopFlag, lose_once_from_env, node_parser, wait_matching
-from fleet.reference import pack
-from fleet.runspec import run_spec_from_args, stale_from_run
-from fleet.scenario import ScenarioError
-from fleet.session import config_from_args, declare_lockstep_publisher, open_session
+from fleet.transport import keys, wire
+from fleet.run.closedloop import reference_all
+from fleet.transport.nodeutil import StopFlag, lose_once_from_env, wait_matching
+from fleet.run.nodeoptions import NodeOptions, node_parser
+from fleet.foundation.reference import pack
+from fleet.run.runspec import run_spec_from_args, stale_from_run
+from fleet.run.scenario import ScenarioError
+from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
 
 #: realtime: samples behind the reported jitter/latency percentiles (20 s at 100 Hz). np.percentile on a
 #: 20000-sample deque cost 0.87 ms per call, twice per telemetry message at 20 Hz: 3.5 % of a core per

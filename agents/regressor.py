@@ -13,7 +13,7 @@ theta* for Fossen's diagonal model without restoring term (M, D diagonal, C(nu) 
   pitch  m55 q' = -(m11-m33) u w - (m44-m66) p r - d55 q + tau5
   yaw    m66 r' = -(m22-m11) u v - (m55-m44) p q - d66 r + tau6
 The input-gain entries theta[4k+3] = 1/m_kk form Bbar = diag(theta_4, theta_8, ..., theta_24).
-theta* and GAIN_INDEX are defined in `fleet.regression` (shared with the plant), re-exported here.
+theta* and GAIN_INDEX are defined in `fleet.foundation.regression` (shared with the plant), re-exported here.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ import numpy as np
 from numba import njit
 
 # theta* of a vessel and the input-gain indices are the plant's business too (plant.params): they live
-# in the neutral fleet.regression (the plant does not import agents), re-exported here
-from fleet.regression import GAIN_INDEX, theta_from_model  # noqa: F401
+# in the neutral fleet.foundation.regression (the plant does not import agents), re-exported here
+from fleet.foundation.regression import GAIN_INDEX, theta_from_model  # noqa: F401
 
 
 @njit(cache=True, inline="always")

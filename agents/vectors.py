@@ -1,4 +1,4 @@
-"""The controller's named packed vectors (`fleet.namedvector`): its gains, its state and its
+"""The controller's named packed vectors (`fleet.foundation.namedvector`): its gains, its state and its
 diagnostics, one entry per element with unit and default; `agents.controllers` indexes them by the
 offsets these declarations give, and its docstring shows their tables. Adding a gain is one `Entry`
 line here, one offset constant and its use in `agents.controllers`. Pure: numpy only.
@@ -6,7 +6,7 @@ line here, one offset constant and its use in `agents.controllers`. Pure: numpy 
 
 from __future__ import annotations
 
-from fleet.namedvector import REQUIRED, Entry, NamedVector
+from fleet.foundation.namedvector import REQUIRED, Entry, NamedVector
 
 __all__ = ["DIAG", "GAINS", "REQUIRED", "STATE", "Entry", "NamedVector"]
 
@@ -28,7 +28,7 @@ GAINS = NamedVector("gains, per agent", (
 
 STATE = NamedVector("controller state, per agent", (
     Entry("v_hat", 6, "m/s, rad/s", 0.0, "observer state (8a); set from the first measurement"),
-    Entry("theta", 24, "(see fleet.regression)", 0.0, "parameter estimates (8b), four per degree of freedom"),
+    Entry("theta", 24, "(see fleet.foundation.regression)", 0.0, "parameter estimates (8b), four per degree of freedom"),
     Entry("vartheta", 6, "m/s", 0.0, "shunting state (35), BLC's robust term"),
     Entry("prev_nu", 6, "m/s, rad/s", 0.0, "the previous sample's measured nu (the estimator's regressor)"),
     Entry("prev_tau", 6, "N, N m", 0.0, "the previous sample's applied tau (the estimator's regressor)"),

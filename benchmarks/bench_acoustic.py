@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from fleet.linkbus import LinkBus
+from fleet.run.linkbus import LinkBus
 from netem import Link, parse_link_spec, parse_netem_spec
 
 PLAIN = "delay 20ms"

@@ -31,9 +31,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from fleet.engine import simulate  # noqa: E402
-from fleet.metrics import metrics_of  # noqa: E402
-from fleet.scenario import configure, load_scenario, parse_scenario  # noqa: E402
+from fleet.run.engine import simulate  # noqa: E402
+from fleet.run.metrics import metrics_of  # noqa: E402
+from fleet.run.scenario import configure, load_scenario, parse_scenario  # noqa: E402
 from plant.integrate import rk4_hold  # noqa: E402
 from plant.params import PAPER_VESSEL, FleetPlantArrays  # noqa: E402
 
@@ -138,7 +138,7 @@ def links_section(sc, *, quick: bool) -> None:
     import statistics
 
     from agents.neighbours import StalePolicy
-    from fleet.linkbus import LinkBus
+    from fleet.run.linkbus import LinkBus
     from netem.spec import parse_netem_spec
 
     t_end = 5.0 if quick else 20.0

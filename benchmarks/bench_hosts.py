@@ -42,7 +42,7 @@ MSGS_PER_STEP = 16
 
 class Clock:
     def __init__(self, session, run_id: str) -> None:
-        from fleet import keys, wire
+        from fleet.transport import keys, wire
 
         self.dec = wire.Decoder(wire.Clock)
         self.step = -1

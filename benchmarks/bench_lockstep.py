@@ -58,7 +58,7 @@ def hops(count: int) -> dict[str, float]:
 
 class ClockWatch:
     def __init__(self, session, run_id: str) -> None:
-        from fleet import keys, wire
+        from fleet.transport import keys, wire
 
         self.dec = wire.Decoder(wire.Clock)
         self.samples: list[tuple[int, float]] = []
@@ -150,7 +150,7 @@ def profile_run(rate: float, steps: int, outdir: Path) -> None:
     g = ProcGroup(run_ids=[rid])
     try:
         rout = outdir / "router.out"
-        g.start([sys.executable, "-m", "fleet.router", "--listen", ep, "--run", rid], log=outdir / "router.log",
+        g.start([sys.executable, "-m", "fleet.transport.router", "--listen", ep, "--run", rid], log=outdir / "router.log",
                 stdout=rout)
         wait_until(lambda: "router listening" in rout.read_text(), timeout=30, what="router")
 

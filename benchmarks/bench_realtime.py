@@ -70,9 +70,9 @@ def ring_scenario(n: int, t_end: float, rate: float, speed: float = 1.5) -> str:
 
 def role_of(cmdline: list[str]) -> str:
     cmdline = argv_of(cmdline)  # a node forked by the fork server shows its command line as one title
-    if "fleet.router" in cmdline:
+    if "fleet.transport.router" in cmdline:
         return "router"
-    role = cmdline[cmdline.index("fleet.cli") + 1]
+    role = cmdline[cmdline.index("fleet") + 1]
     return role + cmdline[cmdline.index("--id") + 1] if role == "agent" else role
 
 

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_recording.py [--run-t-end 10] [--run-rate 100] [--skip-run]
 
 1. The paper run in the engine (scenarios/paper.toml: 4 vessels, 20 s, 1 kHz control), in this
-   process: the engine's own wall time, then `fleet.recording.record_sim` of its result (what
+   process: the engine's own wall time, then `fleet.run.recording.record_sim` of its result (what
    `fleet sim --record` adds): CPU s, wall s, file bytes, bytes per simulated second, us per
    vessel-step.
 2. The same scenario as a lockstep `fleet run` (--run-rate Hz, --run-t-end s), without and with
@@ -30,13 +30,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 PAPER = ROOT / "scenarios" / "paper.toml"
-FLEET = [sys.executable, "-m", "fleet.cli"]
+FLEET = [sys.executable, "-m", "fleet"]
 
 
 def engine_part(tmp: Path) -> dict:
-    from fleet.cli import run_spec_from_args
-    from fleet.engine import simulate
-    from fleet.recording import options_of, record_sim, run_meta
+    from fleet.apps.cli import run_spec_from_args
+    from fleet.run.engine import simulate
+    from fleet.run.recording import options_of, record_sim, run_meta
 
     ns = argparse.Namespace(scenario=str(PAPER), controller="blc", case="nominal", reference=None, t_end=None,
                             control_rate=None, seed=None)

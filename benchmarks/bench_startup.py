@@ -25,7 +25,7 @@ PAPER = ROOT / "scenarios" / "paper.toml"
 
 
 def one(*, cold: bool, t_end: float, mode: str) -> dict:
-    argv = [sys.executable, "-m", "fleet.cli", "run", str(PAPER), "--mode", mode, "--t-end", str(t_end),
+    argv = [sys.executable, "-m", "fleet", "run", str(PAPER), "--mode", mode, "--t-end", str(t_end),
             "--control-rate", "100"] + (["--cold-start"] if cold else [])
     before = os.times()
     t0 = time.perf_counter()

@@ -5,7 +5,7 @@ Run: ``.venv/bin/python benchmarks/bench_sweep.py [--t-end 10] [--control-rate 1
 
 Every cell is one task (BLC, one seed) of the paper scenario, `--t-end` simulated seconds at
 `--control-rate` Hz, links "delay D loss L" from a grid. Each figure is measured end to end through
-`fleet.sweep.main` into a fresh directory: worker start-up, numba cache loads, results files,
+`fleet.apps.sweep.main` into a fresh directory: worker start-up, numba cache loads, results files,
 summary and heatmaps included (what a user waits for). The in-process sweep uses `--jobs` spawned
 workers; lockstep runs `fleet run --mode lockstep` per cell (7 processes each) with `--lockstep-jobs`
 cells at a time. Target (issue 4): in-process >= 10x the cells per minute of lockstep.
@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from fleet import sweep
+from fleet.apps import sweep
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 DELAYS = ["0", "25", "50", "100", "150", "200", "300", "400"]

@@ -6,10 +6,10 @@ Measures, for 112-byte payloads, with every session in its own process:
 - one-way latency, publisher process -> subscriber process, paced at 1 kHz (the send time
   travels in the payload; CLOCK_MONOTONIC is system-wide so the difference is meaningful);
 - round trip, ping (this process) -> echo process -> pong (this process), back-to-back;
-for two topologies: clients through a Python router process (``python -m fleet.router``), and
+for two topologies: clients through a Python router process (``python -m fleet.transport.router``), and
 peer-to-peer (one peer listens, the other connects). All on 127.0.0.1, no scouting.
 Publishers are ``declare_lockstep_publisher`` (reliable, BLOCK, express); the subscriber side is a
-plain Python callback (zenoh runs it on its own thread). Then the fleet.wire encode/decode cost
+plain Python callback (zenoh runs it on its own thread). Then the fleet.transport.wire encode/decode cost
 per message, with the alternatives that were measured to choose the array encoding.
 Runs in ~15-25 s on 2 cores.
 """
@@ -35,8 +35,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fleet import wire  # noqa: E402
-from fleet.session import (  # noqa: E402
+from fleet.transport import wire  # noqa: E402
+from fleet.transport.session import (  # noqa: E402
     declare_lockstep_publisher,
     free_tcp_port,
     make_config,
@@ -237,7 +237,7 @@ def bench_wire() -> list[str]:
                                     controller="BLC", period_jitter_ms=0.1),
     }
     n = 50_000
-    out = ["wire (fleet.wire, msgspec msgpack, tagged arrays, strict):"]
+    out = ["wire (fleet.transport.wire, msgspec msgpack, tagged arrays, strict):"]
     for name, m in msgs.items():
         b = wire.encode(m)
         dec = wire.Decoder(type(m))
@@ -290,7 +290,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="500 samples per measurement, 1 repeat")
     args = ap.parse_args()
     if args.router_child:
-        from fleet.router import main as router_main
+        from fleet.transport.router import main as router_main
 
         return router_main(["--listen", *args.listen])
     if args.child:

@@ -16,7 +16,6 @@ the slip; the soak's question is whether anything crashes or grows.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import tempfile
 import time
@@ -30,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_realtime import ring_scenario, role_of  # noqa: E402
-from helpers_proc import FleetRun, zenoh_client  # noqa: E402
+from helpers_proc import FleetRun  # noqa: E402
 
 
 #: a leak grows a process's RSS steadily: the check looks at three consecutive windows over the last

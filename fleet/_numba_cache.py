@@ -26,10 +26,10 @@ def _configure() -> None:
         return
     h = hashlib.sha256()
     for pkg in _PACKAGES:
-        for f in sorted((_ROOT / pkg).glob("*.py")):
+        for f in sorted((_ROOT / pkg).rglob("*.py")):  # the level folders of fleet/ included
             data = f.read_bytes()
             if b"@njit" in data:  # only modules with compiled code
-                h.update(f.name.encode())
+                h.update(f.relative_to(_ROOT).as_posix().encode())
                 h.update(data)
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "fleet-numba"
     os.environ["NUMBA_CACHE_DIR"] = str(base / h.hexdigest()[:16])

@@ -12,10 +12,10 @@ import argparse
 import sys
 import time
 
-from fleet import keys, wire
-from fleet.options import nonneg_int, positive_seconds, run_id
-from fleet.runs import RunLookupError, resolve_args
-from fleet.session import add_zenoh_args, config_from_args, open_session
+from fleet.transport import keys, wire
+from fleet.transport.options import nonneg_int, positive_seconds, run_id
+from fleet.apps.runs import RunLookupError, resolve_args
+from fleet.transport.session import add_zenoh_args, config_from_args, open_session
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         link = words = ""
     prog = f"fleet netem {args.verb}"
     try:
-        resolve_args(args)  # no --run/--connect: the fleet this machine runs (fleet/runs.py)
+        resolve_args(args)  # no --run/--connect: the fleet this machine runs (fleet/apps/runs.py)
     except RunLookupError as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2

@@ -50,7 +50,7 @@ arrives at ``end of transmission + d / c + tc delay`` (``fifo`` keeps order as a
 lockstep with no tc delay the delay is exactly ``queueing + bits / bitrate + d / c``.
 With ``medium shared`` the link also logs each transmission's reception interval at its receiver
 (``take_receptions``: first bit ``start + d/c``, last bit ``end + d/c``, within range only, decoded or
-not) so that the owner (``fleet.linkbus.LinkBus``) can find collisions between links into the same
+not) so that the owner (``fleet.run.linkbus.LinkBus``) can find collisions between links into the same
 receiver and ``revoke`` the copies that collided.
 
 ``deliver(t)`` pops every message with arrival time ``<= t`` in arrival order, ties broken by send

@@ -22,12 +22,13 @@ import time
 
 import numpy as np
 
-from fleet import keys, wire
-from fleet.linkbus import LinkBus, merge_update
-from fleet.nodeutil import LiveSet, NodeOptions, StopFlag, lose_once_from_env, node_parser, wait_matching
-from fleet.runspec import netem_from_args, run_spec_from_args
-from fleet.scenario import ScenarioError, link_schedule
-from fleet.session import config_from_args, declare_lockstep_publisher, open_session
+from fleet.transport import keys, wire
+from fleet.run.linkbus import LinkBus, merge_update
+from fleet.transport.nodeutil import LiveSet, StopFlag, lose_once_from_env, wait_matching
+from fleet.run.nodeoptions import NodeOptions, node_parser
+from fleet.run.runspec import netem_from_args, run_spec_from_args
+from fleet.run.scenario import ScenarioError, link_schedule
+from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
 from netem.spec import SpecError, format_link_spec
 
 STATS_PERIOD_S = 0.2

@@ -67,7 +67,7 @@ clauses separated by ``;`` or newlines::
     1<->2: loss 5%                           both directions 1->2 and 2->1
 
 Vessel ids are 1-based everywhere in this package (the text, the keys of ``NetemSpec.links``
-and the arguments of ``NetemSpec.for_link``), as in ``fleet.keys``. An override REPLACES the
+and the arguments of ``NetemSpec.for_link``), as in ``fleet.transport.keys``. An override REPLACES the
 default for its link: ``*: delay 20ms; 1->2: loss 5%`` gives 1->2 a loss of 5 % and no delay.
 When several clauses name the same link, the last one wins.
 """

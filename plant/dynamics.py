@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fleet.kinematics import eta_dot, rotation_zyx
+from fleet.foundation.kinematics import eta_dot, rotation_zyx
 from plant.vectors import DIST_AMP, DIST_CONST, DIST_OMEGA, DIST_PHASE
 
 

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fleet.kinematics import SINGULARITY_COS, PitchSingularityError, euler_rate_entries, rotation_zyx_entries
+from fleet.foundation.kinematics import SINGULARITY_COS, PitchSingularityError, euler_rate_entries, rotation_zyx_entries
 from plant.dynamics import fleet_xdot, nu_dot
 from plant.vectors import DIST_AMP, DIST_CONST, DIST_OMEGA, DIST_PHASE
 
@@ -61,7 +61,7 @@ def _xdot_into(t, y, tau, m_diag, d_diag, restoring, dist, current, out):
     for i in range(y.shape[0]):
         phi, theta, psi = y[i, 3], y[i, 4], y[i, 5]
         u, v, w, p, q, r = y[i, 6], y[i, 7], y[i, 8], y[i, 9], y[i, 10], y[i, 11]
-        # eta_dot = J(eta) nu (fleet.kinematics.rotation_zyx_entries, euler_rate_entries, eta_dot)
+        # eta_dot = J(eta) nu (fleet.foundation.kinematics.rotation_zyx_entries, euler_rate_entries, eta_dot)
         cphi, sphi = np.cos(phi), np.sin(phi)
         cth, sth = np.cos(theta), np.sin(theta)
         cpsi, spsi = np.cos(psi), np.sin(psi)

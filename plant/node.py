@@ -4,7 +4,7 @@ plant.integrate.rk4_hold and plant.noise, the same code the single-process engin
 lockstep: publish VesselState k of every vessel -> wait for Control k of every LIVE agent -> RK4 over
 [t_k, t_k+1) with tau held -> k+1. A dead agent (its liveliness token gone) gets zero thrust; its
 vessel drifts. The scenario's node faults are agent outages the plant owns in lockstep
-(`fleet.outages`): from the outage's first sample the agent gets no state and zero thrust, whenever
+(`fleet.run.outages`): from the outage's first sample the agent gets no state and zero thrust, whenever
 the launcher's signal lands; at its last it is taken back, the plant holding that sample until the
 agent is there again (a restarted process: its new token after the old one went), and both steps are
 announced to the netem node (wire.Membership): the same run as the engine's, bit for bit. realtime: the same step paced by the wall clock, with the newest tau of each vessel.
@@ -21,14 +21,15 @@ import time
 
 import numpy as np
 
-from fleet import keys, wire
-from fleet.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all
-from fleet.nodeutil import LiveSet, NodeOptions, StopFlag, lose_once_from_env, node_parser, wait_matching
-from fleet.outages import outages_of
-from fleet.reference import pack
-from fleet.runspec import run_info_of, run_spec_from_args
-from fleet.scenario import ScenarioError, node_faults, parse_scenario, read_scenario_text
-from fleet.session import config_from_args, declare_lockstep_publisher, open_session
+from fleet.transport import keys, wire
+from fleet.run.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all
+from fleet.transport.nodeutil import LiveSet, StopFlag, lose_once_from_env, wait_matching
+from fleet.run.nodeoptions import NodeOptions, node_parser
+from fleet.run.outages import outages_of
+from fleet.foundation.reference import pack
+from fleet.run.runspec import run_info_of, run_spec_from_args
+from fleet.run.scenario import ScenarioError, node_faults, parse_scenario, read_scenario_text
+from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
 from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise, draw_fleet
 from plant.vectors import DISTURBANCE

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fleet.regression import theta_from_model
+from fleet.foundation.regression import theta_from_model
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ class VesselParams:
 
     @property
     def theta_star(self) -> np.ndarray:
-        """True regression parameters theta* in R^24 (see fleet.regression, agents.regressor)."""
+        """True regression parameters theta* in R^24 (see fleet.foundation.regression, agents.regressor)."""
         return theta_from_model(m_diag=self.m_diag, d_diag=self.d_diag)
 
     def validate(self, *, where: str = "vessel") -> None:

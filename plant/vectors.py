@@ -1,11 +1,11 @@
-"""The plant's named packed vector (`fleet.namedvector`): the fleet-wide disturbance d(t) =
+"""The plant's named packed vector (`fleet.foundation.namedvector`): the fleet-wide disturbance d(t) =
 amplitude * sin(omega t + phase) + constant that `plant.dynamics` and `plant.integrate` evaluate
-and `fleet.scenario` packs from a case's [disturbance] table. Pure: numpy only.
+and `fleet.run.scenario` packs from a case's [disturbance] table. Pure: numpy only.
 """
 
 from __future__ import annotations
 
-from fleet.namedvector import Entry, NamedVector
+from fleet.foundation.namedvector import Entry, NamedVector
 
 DISTURBANCE = NamedVector("disturbance, fleet-wide", (
     Entry("amplitude", 6, "N, N m", 0.0, "amplitude of the periodic part, per degree of freedom"),

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet.sweep import read_rows
+from fleet.apps.sweep import read_rows
 
 
 def _series(rows: list[dict], controller: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -21,7 +21,7 @@ def paper_text() -> str:
 @pytest.fixture(scope="session")
 def paper_scenario():
     """scenarios/paper.toml, parsed and validated."""
-    from fleet.scenario import load_scenario
+    from fleet.run.scenario import load_scenario
 
     return load_scenario(PAPER_TOML)
 
@@ -32,8 +32,8 @@ def paper_run(paper_scenario):
 
     Every run records theta; a paper-length run costs ~0.5 s once compiled, so tests share them.
     """
-    from fleet.engine import simulate
-    from fleet.scenario import configure
+    from fleet.run.engine import simulate
+    from fleet.run.scenario import configure
 
     def get(controller: str, case: str = "nominal", reference: str | None = None, t_end: float | None = None):
         reference = reference or paper_scenario.file.reference

@@ -40,7 +40,7 @@ import psutil
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "scenarios" / "paper.toml"
 PY = sys.executable
-FLEET = [PY, "-m", "fleet.cli"]
+FLEET = [PY, "-m", "fleet"]
 TRACE_KEYS = ("t", "eta", "nu", "tau")
 
 _counter = itertools.count(1)
@@ -105,7 +105,7 @@ def wait_until(pred: Callable[[], object], *, timeout: float, interval: float = 
 
 def argv_of(cmdline: Sequence[str] | None) -> list[str]:
     """A process's arguments from psutil's ``cmdline()``: a node forked by the launcher's fork server
-    (fleet.forkserver) carries its command line as one process title padded with NULs, which psutil
+    (fleet.apps.forkserver) carries its command line as one process title padded with NULs, which psutil
     returns as one string and empty ones; split on spaces as ps shows it."""
     cl = list(cmdline or [])
     while cl and cl[-1] == "":
@@ -403,7 +403,7 @@ def trace_diff(a: Path | dict, b: Path | dict) -> dict[str, float]:
 @contextlib.contextmanager
 def zenoh_client(endpoint: str):
     """A zenoh client session connected to ``endpoint`` (loopback only), always closed."""
-    from fleet.session import make_config, open_session
+    from fleet.transport.session import make_config, open_session
 
     with open_session(make_config(mode="client", connect=[endpoint])) as s:
         yield s

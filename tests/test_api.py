@@ -1,6 +1,6 @@
-"""The public Python API (fleet/api.py, README "Python API"): `from fleet import load_scenario, simulate`.
+"""The public Python API (fleet/apps/api.py, README "Python API"): `from fleet import load_scenario, simulate`.
 
-`simulate` goes through `fleet sim`'s code path (fleet.runspec.run_engine): for the same options it
+`simulate` goes through `fleet sim`'s code path (fleet.run.runspec.run_engine): for the same options it
 gives the trace `fleet sim --trace` writes and the metrics `fleet sim --json` prints, exactly."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 from helpers_proc import PAPER, REPO, TRACE_KEYS, fleet_sim, load_trace
 
 from fleet import load_scenario, simulate
-from fleet.scenario import ScenarioError
+from fleet.run.scenario import ScenarioError
 
 #: the metrics that depend on the wall clock
 WALL = ("wall_s", "rtf")
@@ -61,7 +61,7 @@ def test_simulate_equals_fleet_sim(tmp_path, name):
     [
         ({"t_end": -1}, "t_end"),
         ({"t_end": float("nan")}, "t_end"),
-        ({"t_end": 1e-5}, "t_end"),  # no control sample (checked by fleet.scenario.configure)
+        ({"t_end": 1e-5}, "t_end"),  # no control sample (checked by fleet.run.scenario.configure)
         ({"controller": "pid"}, "controller"),
         ({"case": "storm"}, "case"),
         ({"reference": "own"}, "reference"),
@@ -101,7 +101,7 @@ def test_options_mirror_fleet_sim():
     """simulate's keywords and defaults are `fleet sim`'s run options (output options aside)."""
     import argparse
 
-    from fleet.runspec import add_run_options
+    from fleet.run.runspec import add_run_options
 
     p = argparse.ArgumentParser()
     add_run_options(p)
@@ -114,15 +114,15 @@ def test_options_mirror_fleet_sim():
 
 
 def test_import_fleet_stays_cheap():
-    code = ("import sys, fleet; assert 'fleet.api' not in sys.modules and 'numpy' not in sys.modules; "
-            "from fleet import keys, simulate, SimulationResult; assert 'fleet.api' in sys.modules; "
-            "import fleet.api as a; assert fleet.simulate is a.simulate\n"
+    code = ("import sys, fleet; assert 'fleet.apps.api' not in sys.modules and 'numpy' not in sys.modules; "
+            "from fleet import transport, simulate, SimulationResult; assert transport.__name__ == 'fleet.transport'; assert 'fleet.apps.api' in sys.modules; "
+            "import fleet.apps.api as a; assert fleet.simulate is a.simulate\n"
             "try:\n    fleet.nothing\nexcept AttributeError:\n    pass\nelse:\n    raise SystemExit(1)")
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True, timeout=60)
 
 
 def test_node_faults_are_outages(tmp_path, paper_text):
-    """The engine applies node faults as `fleet run` in lockstep does (`fleet.outages`): agent 1
+    """The engine applies node faults as `fleet run` in lockstep does (`fleet.run.outages`): agent 1
     killed at 0.05 s gives its vessel zero thrust from sample 5 (100 Hz) on; before, the run is the
     plain one bit for bit; the other vessels stay controlled."""
     sc = tmp_path / "nf.toml"

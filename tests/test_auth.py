@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from fleet.session import make_config, read_credentials
+from fleet.transport.session import make_config, read_credentials
 
 
 def test_credentials_file_is_checked(tmp_path):
@@ -65,7 +65,7 @@ def test_fleet_with_auth_runs_and_refuses_a_client_without_it(tmp_path):
 
 
 def test_bad_auth_file_is_a_clear_error(tmp_path, capsys):
-    from fleet.launcher import main
+    from fleet.apps.launcher import main
 
     bad = tmp_path / "c.txt"
     bad.write_text("no colon here\n")

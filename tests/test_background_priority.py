@@ -1,4 +1,4 @@
-"""The recorder runs behind the fleet (fleet.nodeutil.BackgroundPriority, record_node.Recorder.late).
+"""The recorder runs behind the fleet (fleet.transport.nodeutil.BackgroundPriority, record_node.Recorder.late).
 
 Linux schedules each session as one group (autogroup): the group's nice, /proc/<pid>/autogroup, is
 what other sessions feel. The helper is run in a child in its own session, so this test process's
@@ -14,12 +14,12 @@ import sys
 
 import pytest
 
-from fleet.nodeutil import BackgroundPriority
-from fleet.record_node import LATE_PENDING, LATE_S, Recorder
+from fleet.transport.nodeutil import BackgroundPriority
+from fleet.nodes.record_node import LATE_PENDING, LATE_S, Recorder
 
 CHILD = r"""
 import json, time
-from fleet.nodeutil import BackgroundPriority
+from fleet.transport.nodeutil import BackgroundPriority
 def group():
     return int(open("/proc/self/autogroup").read().split("nice")[1])
 out = {}
@@ -87,7 +87,7 @@ def test_late_by_lag_has_hysteresis_and_is_reset():
 
 SHARED = r"""
 import json
-from fleet.nodeutil import BackgroundPriority
+from fleet.transport.nodeutil import BackgroundPriority
 before = open("/proc/self/autogroup").read()
 p = BackgroundPriority(nice=19)
 p.behind(late=False)

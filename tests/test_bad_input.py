@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from fleet import cli, sweep
-from fleet.scenario import (
+from fleet.apps import cli, sweep
+from fleet.run.scenario import (
     MAX_FILE_BYTES,
     RECORD_BYTES_PER_VESSEL_STEP,
     ScenarioError,
@@ -199,7 +199,7 @@ def test_sim_option_types(argv, option, capsys):
     (["--start-timeout", "nan"], "--start-timeout"),
 ])
 def test_run_option_types(argv, option, capsys):
-    from fleet import launcher
+    from fleet.apps import launcher
 
     _usage_error(launcher.main, [str(PAPER), *argv], option, capsys)
 
@@ -256,8 +256,8 @@ def test_record_bound_is_the_stated_one(paper_scenario, monkeypatch):
 
 
 def test_engine_recording_matches_the_stated_bytes():
-    """RECORD_BYTES_PER_VESSEL_STEP is what fleet.engine really allocates per vessel and sample."""
-    from fleet.engine import _alloc
+    """RECORD_BYTES_PER_VESSEL_STEP is what fleet.run.engine really allocates per vessel and sample."""
+    from fleet.run.engine import _alloc
 
     rec = _alloc(10, 3, True)
     assert sum(a.nbytes for a in rec.values()) == 10 * 3 * RECORD_BYTES_PER_VESSEL_STEP
@@ -265,7 +265,7 @@ def test_engine_recording_matches_the_stated_bytes():
 
 def test_sim_t_end_1e9_exits_2_quickly_with_the_size():
     """The real command line: exit 2 with the option and the size, not a 175 TiB allocation."""
-    p = subprocess.run([sys.executable, "-m", "fleet.cli", "sim", str(PAPER), "--t-end", "1e9", "--json"],
+    p = subprocess.run([sys.executable, "-m", "fleet", "sim", str(PAPER), "--t-end", "1e9", "--json"],
                        capture_output=True, text=True, timeout=120, cwd=str(REPO))
     assert p.returncode == 2, p.stderr
     assert "--t-end" in p.stderr and "PiB" in p.stderr and "limit of 2 GiB" in p.stderr, p.stderr
@@ -273,7 +273,7 @@ def test_sim_t_end_1e9_exits_2_quickly_with_the_size():
 
 
 def test_run_refuses_a_huge_t_end_before_starting_anything(capsys):
-    from fleet import launcher
+    from fleet.apps import launcher
 
     assert launcher.main([str(PAPER), "--t-end", "1e9", "--run", "never-started"]) == 2
     assert "--t-end" in capsys.readouterr().err
@@ -307,12 +307,12 @@ def test_divisors_are_accepted_and_the_plant_rate_kept(paper_scenario, rate):
 
 
 def test_sweep_exit_code_when_every_task_crashed(monkeypatch, tmp_path, capsys):
-    import fleet.engine
+    import fleet.run.engine
 
     def boom(*a, **kw):
         raise RuntimeError("injected")
 
-    monkeypatch.setattr(fleet.engine, "simulate", boom)
+    monkeypatch.setattr(fleet.run.engine, "simulate", boom)
     out = tmp_path / "allcrash"
     argv = [str(PAPER), "--grid", "delay=0,10ms", "--t-end", "0.05", "--control-rate", "100", "--no-progress",
             "--no-plots", "--out", str(out)]
@@ -340,7 +340,7 @@ def test_sweep_out_existing_file(tmp_path, capsys):
 
 
 def test_run_summary_says_interrupted():
-    from fleet.launcher import run_status
+    from fleet.apps.launcher import run_status
 
     assert run_status({"diverged": False}, interrupted=True).startswith("interrupted")
     assert run_status({"diverged": True}, interrupted=True).startswith("interrupted")
@@ -349,12 +349,12 @@ def test_run_summary_says_interrupted():
 
 
 def test_sim_interrupted_prints_no_metrics(monkeypatch, capsys):
-    import fleet.engine
+    import fleet.run.engine
 
     def interrupted(*a, **kw):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(fleet.engine, "simulate", interrupted)
+    monkeypatch.setattr(fleet.run.engine, "simulate", interrupted)
     assert cli.main(["sim", str(PAPER), "--t-end", "0.01", "--json"]) == 130
     cap = capsys.readouterr()
     assert "interrupted" in cap.err and cap.out == ""

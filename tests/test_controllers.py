@@ -10,9 +10,9 @@ from hypothesis import strategies as st
 
 from agents.controllers import LAWS, STARTED, STATE_SIZE, controller_step, initial_state, pack_gains
 from agents.shunting import sat, shunting_step
-from fleet.formation import consensus_error_true
-from fleet.kinematics import jacobian
-from fleet.reference import Trajectory, evaluate
+from fleet.foundation.formation import consensus_error_true
+from fleet.foundation.kinematics import jacobian
+from fleet.foundation.reference import Trajectory, evaluate
 
 EPS = np.finfo(float).eps
 finite = dict(allow_nan=False, allow_infinity=False)
@@ -114,7 +114,7 @@ def _psi_theta_rows(nu, tau, theta):
 
 
 def _vd_numpy(eta, nu, adj, b, delta, ref0, ref1, k1):
-    """v^d_i = J_i^{-1} (-K1 e_i + eta_i^d') with e from fleet.formation (numpy), J^{-1} from numpy.linalg."""
+    """v^d_i = J_i^{-1} (-K1 e_i + eta_i^d') with e from fleet.foundation.formation (numpy), J^{-1} from numpy.linalg."""
     e = consensus_error_true(eta=eta, eta_d=ref0, delta=delta, adjacency=adj, b=b)
     out = np.empty_like(eta)
     for i in range(eta.shape[0]):

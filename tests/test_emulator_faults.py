@@ -21,7 +21,7 @@ import numpy as np
 import psutil
 import pytest
 
-from fleet import keys, wire
+from fleet.transport import keys, wire
 
 from helpers_proc import (
     PAPER,
@@ -47,7 +47,7 @@ class Watch:
     def __init__(self, session, run_id: str) -> None:
         import zenoh
 
-        from fleet import keys, wire
+        from fleet.transport import keys, wire
 
         self.zenoh = zenoh
         self.lock = threading.Lock()
@@ -190,7 +190,7 @@ def test_sigint_realtime_mid_run_leaves_nothing(tmp_path):
 def test_sigint_realtime_forever_stops_cleanly(tmp_path):
     """Ctrl-C is the normal end of a `--forever` demo: no traceback, exit code 130, nothing left.
     (Was xfail until 4ac9c4c: the plant recorded nothing with --forever and the launcher's report
-    raised ValueError in fleet/metrics.py error_series: traceback, exit 1.)"""
+    raised ValueError in fleet/run/metrics.py error_series: traceback, exit 1.)"""
     args = [str(PAPER), "--mode", "realtime", "--control-rate", "100", "--forever", "--json"]
     with fleet_run(args, tmp_path, tag="forever") as fr:
         fr.wait_ready()
@@ -282,9 +282,9 @@ def test_frozen_agent_is_lost_then_rejoins_realtime(tmp_path):
 
 def _scenario_formation(*, version: int):
     """A Formation message that restates the paper scenario's own Delta_ij (shared reference)."""
-    from fleet import wire
-    from fleet.formation import undirected_edges
-    from fleet.scenario import load_scenario
+    from fleet.transport import wire
+    from fleet.foundation.formation import undirected_edges
+    from fleet.run.scenario import load_scenario
 
     sc = load_scenario(PAPER)
     edges = tuple((i + 1, j + 1, tuple(float(x) for x in sc.delta[i, j]))
@@ -406,7 +406,7 @@ def test_a_killed_viewer_leaves_the_fleet_unaffected(tmp_path):
     """Issue 10: a `fleet viewer` attached to a running lockstep fleet (found by its run id) is
     SIGKILLed mid-run: the fleet runs to its end, exit 0, and its metrics are the engine's to the
     last digit (the viewer only listens and publishes on request; nothing waits for it)."""
-    from fleet.nodeutil import LiveSet
+    from fleet.transport.nodeutil import LiveSet
     from helpers_proc import FLEET, free_port
 
     t_end = 8.0
@@ -451,7 +451,7 @@ def test_a_killed_core_node_ends_the_run_clearly(tmp_path, role, mode):
             w = Watch(s, fr.run_id)
             wait_until(lambda: w.newest_step(1) >= 50, timeout=run_deadline(0.5), what="the run to go")
         pids = {p.pid for p in fr.nodes()}
-        words = ("fleet.router",) if role == "router" else ("fleet.cli", role)
+        words = ("fleet.transport.router",) if role == "router" else ("fleet", role)
         victim = fr.node(*words)
         t0 = time.monotonic()
         victim.send_signal(signal.SIGKILL)
@@ -475,15 +475,15 @@ def test_a_killed_netem_is_restarted_and_the_links_carry_again_realtime(tmp_path
     with fleet_run(args, tmp_path, tag="netem-restart") as fr:
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s:
-            from fleet import keys
+            from fleet.transport import keys
 
             got: list[int] = []
             sub = s.declare_subscriber(keys.pose_rx(run=fr.run_id, vessel=1), lambda smp: got.append(1))
             w = Watch(s, fr.run_id)
             wait_until(lambda: w.newest_step(1) >= 50, timeout=run_deadline(0.5), what="the run to go")
-            old = fr.node("fleet.cli", "netem")
+            old = fr.node("fleet", "netem")
             old.send_signal(signal.SIGKILL)
-            wait_until(lambda: _new_pid(fr, ("fleet.cli", "netem"), old.pid), timeout=60,
+            wait_until(lambda: _new_pid(fr, ("fleet", "netem"), old.pid), timeout=60,
                        what="the launcher to start netem again")
             n0 = len(got)
             wait_until(lambda: len(got) > n0 + 50, timeout=START_S,

@@ -13,8 +13,6 @@
 from __future__ import annotations
 
 import threading
-import time
-from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -136,7 +134,7 @@ def test_lockstep_repeatable(runs, tmp_path):
 
 def _garbage_payloads() -> dict[str, list[bytes]]:
     """Per message kind: bytes that must all be refused by the strict decoders."""
-    from fleet import wire
+    from fleet.transport import wire
 
     z6 = (0.0,) * 6
     nan6 = (float("nan"),) * 6
@@ -188,7 +186,7 @@ class Spammer:
     """Publishes every garbage payload on the run's keys in a loop until stopped (its own thread)."""
 
     def __init__(self, session, run_id: str, only: tuple[str, ...] | None = None) -> None:
-        from fleet import keys
+        from fleet.transport import keys
 
         g = _garbage_payloads()
         self.targets = []
@@ -268,7 +266,7 @@ def test_lost_messages_are_sent_again_and_the_run_is_unchanged(runs, tmp_path):
     bit for bit (a repeat is answered with what was sent, never computed again)."""
     import os
 
-    from fleet.nodeutil import LOSE_ONCE_ENV
+    from fleet.transport.nodeutil import LOSE_ONCE_ENV
     from plant.node import RESEND_S
 
     args = BASE + CASES["netem"]
@@ -350,7 +348,7 @@ def test_two_runs_share_one_router(runs, tmp_path):
         import sys
 
         router_out = tmp_path / "router.out"
-        router = g.start([sys.executable, "-m", "fleet.router", "--listen", ep], log=tmp_path / "router.log",
+        router = g.start([sys.executable, "-m", "fleet.transport.router", "--listen", ep], log=tmp_path / "router.log",
                          stdout=router_out)
         wait_until(lambda: "router listening" in router_out.read_text(), timeout=START_S, what="router")
         plants = {}
@@ -394,13 +392,13 @@ def test_live_set_all_acoustic_equals_the_engine(tmp_path, at_step):
 
     from helpers_proc import FLEET, REPO
 
-    from fleet.engine import simulate
-    from fleet.linkbus import LinkBus
-    from fleet.scenario import configure, load_scenario
-    from fleet.sweep import ScheduledLinks
+    from fleet.run.engine import simulate
+    from fleet.run.linkbus import LinkBus
+    from fleet.run.scenario import configure, load_scenario
+    from fleet.apps.sweep import ScheduledLinks
     from netem.spec import parse_netem_spec
 
-    from fleet.cli import stale_from_run
+    from fleet.apps.cli import stale_from_run
 
     # 12 s simulated (~4 s of wall time): the CLI (a fresh interpreter) has time to connect before step 600
     args = ["--t-end", "12", "--control-rate", "100", "--seed", "7", "--case", "noise", "--netem", "delay 10ms"]

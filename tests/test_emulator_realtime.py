@@ -2,7 +2,7 @@
 
 Target (issue 3): at 100 Hz control the fleet converges (median |e| < 0.05 over the last 5 s, and
 |e| < 0.5 throughout the last 5 s: no blow-up), where e is the true
-consensus error of eq. (24) computed from the trace (fleet.formation.consensus_error_true with eta_d
+consensus error of eq. (24) computed from the trace (fleet.foundation.formation.consensus_error_true with eta_d
 from the run's reference). The agents report period jitter (p99) and state-to-tau latency (p50).
 
 History (both fixed in 4ac9c4c, these tests were xfail(strict) before):
@@ -43,8 +43,8 @@ ARGS = ["--mode", "realtime", "--control-rate", str(RATE), "--t-end", str(T_END)
 
 def true_error_norm(scenario_path: Path, trace: dict) -> tuple[np.ndarray, np.ndarray]:
     """(t, |e|(t)) of the true stacked consensus error from a trace."""
-    from fleet.formation import consensus_error_true
-    from fleet.scenario import configure, load_scenario
+    from fleet.foundation.formation import consensus_error_true
+    from fleet.run.scenario import configure, load_scenario
 
     sc = load_scenario(scenario_path)
     run = configure(sc, control_hz=RATE, reference="shared", t_end=T_END)

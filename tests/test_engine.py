@@ -1,4 +1,4 @@
-"""The single-process engine (fleet.engine), its metrics (fleet.metrics) and `fleet sim` (fleet.cli):
+"""The single-process engine (fleet.run.engine), its metrics (fleet.run.metrics) and `fleet sim` (fleet.apps.cli):
 the paper's nominal case, determinism, fast path = stepwise path, metric definitions, the CLI."""
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from agents.neighbours import StalePolicy
-from fleet.engine import simulate
-from fleet.formation import shared_equilibrium
-from fleet.metrics import CONVERGENCE_THRESHOLD, METRIC_KEYS, compute_metrics, error_series, metrics_of
-from fleet.scenario import configure
+from fleet.run.engine import simulate
+from fleet.foundation.formation import shared_equilibrium
+from fleet.run.metrics import CONVERGENCE_THRESHOLD, METRIC_KEYS, compute_metrics, error_series, metrics_of
+from fleet.run.scenario import configure
 
 REPO = Path(__file__).resolve().parents[1]
 FLEET = Path(sys.executable).with_name("fleet")

@@ -183,8 +183,8 @@ def test_blc_shunting_state_stays_in_bounds(paper_run, paper_scenario, case):
 
 def test_estimator_regressor_uses_the_applied_input_under_saturation(paper_text):
     from agents.regressor import regressor_rows
-    from fleet.engine import simulate
-    from fleet.scenario import configure, parse_scenario
+    from fleet.run.engine import simulate
+    from fleet.run.scenario import configure, parse_scenario
     from plant.integrate import saturate
 
     tau_max = 3000.0

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from fleet.scenario import ScenarioError, link_schedule, node_faults, parse_scenario
+from fleet.run.scenario import ScenarioError, link_schedule, node_faults, parse_scenario
 from helpers_proc import PAPER, fleet_sim, run_to_end, trace_diff
 
 LINK_FAULTS = """
@@ -88,7 +88,7 @@ def test_node_faults_stop_and_resume_an_agent_realtime(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_node_faults_stop_and_resume_an_agent_lockstep(tmp_path):
-    """The same schedule in lockstep is an outage the plant owns (`fleet.outages`): agent 2 gets no
+    """The same schedule in lockstep is an outage the plant owns (`fleet.run.outages`): agent 2 gets no
     state from sample 100 (1 s) and is taken back at sample 200 (2 s), whenever the launcher's
     SIGSTOP and SIGCONT land; the netem node follows the plant's announcements (wire.Membership).
     The run equals the engine given the same schedule bit for bit, and vessel 2 is controlled at

@@ -1,4 +1,4 @@
-"""fleet.forkserver: nodes forked from one warm process behave as the fresh interpreters they replace
+"""fleet.apps.forkserver: nodes forked from one warm process behave as the fresh interpreters they replace
 (exit codes, signals, logs, environment, process title, death with the server)."""
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ import time
 import psutil
 import pytest
 
-from fleet.forkserver import ForkServer, ForkServerError
-from fleet.nodeutil import LAUNCHER_ENV
+from fleet.apps.forkserver import ForkServer, ForkServerError
+from fleet.transport.nodeutil import LAUNCHER_ENV
 from helpers_proc import argv_of, free_port, wait_until
 
-PY = [sys.executable, "-m", "fleet.cli"]
+PY = [sys.executable, "-m", "fleet"]
 
 
 @pytest.fixture()
@@ -41,7 +41,7 @@ def test_another_command_is_executed_with_the_environment_given(server, tmp_path
     p = server.spawn([sys.executable, "-c", code], log=str(log), env=env)
     assert p.wait(timeout=60) == 7
     value, launcher, parent = log.read_text().split()
-    # the node watches its parent, which is the server (fleet.nodeutil.launcher_gone)
+    # the node watches its parent, which is the server (fleet.transport.nodeutil.launcher_gone)
     assert value == "seen" and launcher == parent == str(server.pid)
 
 

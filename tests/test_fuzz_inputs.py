@@ -18,8 +18,8 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from fleet import options, wire
-from fleet.scenario import CONTROLLERS, ScenarioError, configure, parse_scenario
+from fleet.transport import options, wire
+from fleet.run.scenario import CONTROLLERS, ScenarioError, configure, parse_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_TEXT = (REPO / "scenarios" / "paper.toml").read_text()
@@ -294,7 +294,7 @@ def test_option_types(text, typ):
 @FUZZ
 @given(text=st.one_of(st.text(max_size=12), st.from_regex(r"[A-Za-z0-9_-]{1,12}", fullmatch=True)))
 def test_run_id(text):
-    from fleet import keys
+    from fleet.transport import keys
 
     try:
         rid = options.run_id(text)
@@ -312,7 +312,7 @@ def test_run_id(text):
 def test_sim_parser(option, value):
     """`fleet sim`'s parser: a value, or exit 2 naming the option (the scenario is resolved too: its
     error is exit 2 naming the option; no run is started here)."""
-    from fleet.cli import add_run_options, run_spec_from_args
+    from fleet.apps.cli import add_run_options, run_spec_from_args
 
     p = argparse.ArgumentParser(prog="fleet sim")
     add_run_options(p)
@@ -340,7 +340,7 @@ def test_sim_parser(option, value):
 ])
 def test_sim_main_tiny_runs(argv, capsys):
     """main() itself on a few cases: 0 with the JSON line, or 2 naming the option; no traceback."""
-    from fleet import cli
+    from fleet.apps import cli
 
     rc = cli.main(["sim", str(REPO / "scenarios" / "paper.toml"), *argv, "--json"])
     cap = capsys.readouterr()

@@ -1,4 +1,4 @@
-"""The hosts file of `fleet run --hosts` (fleet/hosts.py): validation with the field named, and the
+"""The hosts file of `fleet run --hosts` (fleet/apps/hosts.py): validation with the field named, and the
 commands it makes (printed for other machines, `ip netns exec` for namespaces here). No processes."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from fleet.hosts import HostsError, load_hosts, parse_hosts, plan_run
-from fleet.session import is_loopback_endpoint
+from fleet.apps.hosts import HostsError, load_hosts, parse_hosts, plan_run
+from fleet.transport.session import is_loopback_endpoint
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "scenarios" / "paper.toml"
@@ -131,7 +131,7 @@ def test_fleet_run_print(tmp_path):
     """`fleet run --hosts FILE --print`: one block per host with the exact commands; nothing starts."""
     f = tmp_path / "hosts.toml"
     f.write_text(GOOD)
-    r = subprocess.run([sys.executable, "-m", "fleet.cli", "run", str(PAPER), "--hosts", str(f), "--print", "--run",
+    r = subprocess.run([sys.executable, "-m", "fleet", "run", str(PAPER), "--hosts", str(f), "--print", "--run",
                         "demo", "--t-end", "5"], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert r.returncode == 0, r.stderr
     blocks = [b for b in r.stdout.split("# host ")[1:]]
@@ -148,11 +148,11 @@ def test_fleet_run_print(tmp_path):
 def test_fleet_run_refuses_other_machines_without_print(tmp_path):
     f = tmp_path / "hosts.toml"
     f.write_text(GOOD)
-    r = subprocess.run([sys.executable, "-m", "fleet.cli", "run", str(PAPER), "--hosts", str(f)], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "fleet", "run", str(PAPER), "--hosts", str(f)], capture_output=True,
                        text=True, timeout=60, cwd=REPO)
     assert r.returncode == 2 and "use --print" in r.stderr, r.stderr
     f.write_text(GOOD.replace('"agent:2", ', ""))
-    r = subprocess.run([sys.executable, "-m", "fleet.cli", "run", str(PAPER), "--hosts", str(f), "--print"],
+    r = subprocess.run([sys.executable, "-m", "fleet", "run", str(PAPER), "--hosts", str(f), "--print"],
                        capture_output=True, text=True, timeout=60, cwd=REPO)
     assert r.returncode == 2 and "no host runs agent:2" in r.stderr, r.stderr
 
@@ -162,7 +162,7 @@ def test_wire_stamps_are_compatible():
     a payload without them (an older sender) still decodes; a negative or NaN stamp is refused."""
     import msgspec
 
-    from fleet import wire
+    from fleet.transport import wire
 
     z6 = [0.0] * 6
     old = msgspec.msgpack.encode(["Pose", 1, 2, 5, 0.05, 5, z6, z6])

@@ -25,14 +25,13 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from helpers_netns import NetnsHosts, netns_unavailable, tc_netem_unavailable
-from helpers_proc import PAPER, PY, REPO, FleetRun, ProcGroup, fleet_sim, load_trace, trace_diff, wait_until
+from helpers_proc import PAPER, PY, FleetRun, ProcGroup, fleet_sim, load_trace, trace_diff, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -113,8 +112,8 @@ RT = ["--mode", "realtime", "--control-rate", "100", "--reference", "shared", "-
 
 
 def true_error_norm(trace: dict) -> tuple[np.ndarray, np.ndarray]:
-    from fleet.formation import consensus_error_true
-    from fleet.scenario import configure, load_scenario
+    from fleet.foundation.formation import consensus_error_true
+    from fleet.run.scenario import configure, load_scenario
 
     sc = load_scenario(PAPER)
     run = configure(sc, control_hz=100, reference="shared", t_end=RT_END)
@@ -233,7 +232,7 @@ def test_node_joins_from_a_zenoh_config_file(hosts, tmp_path):
     our client (on the router's unix socket); without --allow-nonlocal the same command is refused."""
     import zenoh
 
-    from fleet import keys
+    from fleet.transport import keys
     from helpers_proc import new_run_id, zenoh_client
 
     rid = new_run_id("ns-cfg")
@@ -244,11 +243,11 @@ def test_node_joins_from_a_zenoh_config_file(hosts, tmp_path):
     g = ProcGroup(run_ids=[rid])
     try:
         out = tmp_path / "router.out"
-        g.start(hosts.exec_argv("a", [PY, "-m", "fleet.router", "--listen", f"tcp/{hosts.address['a']}:{port}",
+        g.start(hosts.exec_argv("a", [PY, "-m", "fleet.transport.router", "--listen", f"tcp/{hosts.address['a']}:{port}",
                                       "--listen", f"unixsock-stream/{sock}", "--allow-nonlocal", "--run", rid]),
                 log=tmp_path / "router.log", stdout=out)
         wait_until(lambda: "router listening" in out.read_text(), timeout=60, what="the router on host a")
-        agent = [PY, "-m", "fleet.cli", "agent", "--id", "1", str(PAPER), "--run", rid, "--config", str(cfg)]
+        agent = [PY, "-m", "fleet", "agent", "--id", "1", str(PAPER), "--run", rid, "--config", str(cfg)]
         refused = g.start(hosts.exec_argv("c", agent), log=tmp_path / "refused.log")
         with zenoh_client(f"unixsock-stream/{sock}") as s:
             seen = []
@@ -271,7 +270,7 @@ def test_node_joins_from_a_zenoh_config_file(hosts, tmp_path):
 
 
 def test_killing_a_host_is_the_agent_crash_case(hosts, tmp_path):
-    from fleet import keys, wire
+    from fleet.transport import keys, wire
     from helpers_proc import zenoh_client
 
     t_end, rate = 8.0, 100
@@ -324,7 +323,7 @@ N_TASKS = 8
 
 
 def test_sweep_on_dask_workers_in_two_hosts(hosts, tmp_path):
-    from fleet import sweep
+    from fleet.apps import sweep
 
     local = tmp_path / "local"
     assert sweep.main([str(PAPER), *SWEEP, "--out", str(local)]) == 0
@@ -345,7 +344,7 @@ def test_sweep_on_dask_workers_in_two_hosts(hosts, tmp_path):
 
         wait_until(registered, timeout=120, interval=0.1, what="both workers registered with the scheduler")
         out = tmp_path / "cluster"
-        client = g.start(hosts.exec_argv("b", [PY, "-m", "fleet.cli", "sweep", str(PAPER), *SWEEP, "--cluster", sched,
+        client = g.start(hosts.exec_argv("b", [PY, "-m", "fleet", "sweep", str(PAPER), *SWEEP, "--cluster", sched,
                                                 "--out", str(out)]), log=tmp_path / "sweep.log")
         rc = client.wait(timeout=240)
         assert rc == 0, (tmp_path / "sweep.log").read_text()[-3000:]

@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fleet.closedloop import InputDelay
-from fleet.engine import simulate
-from fleet.scenario import ScenarioError, configure, load_scenario, parse_scenario, read_scenario_text
+from fleet.run.closedloop import InputDelay
+from fleet.run.engine import simulate
+from fleet.run.scenario import ScenarioError, configure, load_scenario, parse_scenario, read_scenario_text
 from helpers_proc import PAPER
 
 
@@ -28,7 +28,7 @@ def test_input_delay_is_a_pure_shift():
 def test_compiled_ring_equals_the_stepwise_path(d):
     """1 kHz (where the paper's BLC survives one sample and not two), with a link model on, so both
     paths run their neighbour handling too."""
-    from fleet.runspec import engine_links, engine_stale, netem_from_args
+    from fleet.run.runspec import engine_links, engine_stale, netem_from_args
 
     run = configure(load_scenario(PAPER), t_end=0.4, input_delay=d, seed=5)
     spec = netem_from_args(run, "delay 2ms loss 5%")

@@ -1,4 +1,4 @@
-"""Kinematics (fleet.kinematics): J(eta_2) = blockdiag(R_zyx, T), its inverse and derivative.
+"""Kinematics (fleet.foundation.kinematics): J(eta_2) = blockdiag(R_zyx, T), its inverse and derivative.
 
 Property tests against identities that hold for every attitude away from theta = +-90 deg, plus the
 pitch singularity, which must raise PitchSingularityError and never produce NaN or inf.
@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet.kinematics import (
+from fleet.foundation.kinematics import (
     SINGULARITY_COS,
     PitchSingularityError,
     euler_rate_matrix,

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fleet.linkbus import LinkBus
+from fleet.run.linkbus import LinkBus
 from netem import Link, SpecError, parse_link_spec, parse_netem_spec
 from netem.acoustic import bit_error_rate, packet_error_rate, snr_db, thorp_db_per_km, transmission_loss_db
 

@@ -1,4 +1,4 @@
-"""Nodes take typed options (fleet.nodeutil.NodeOptions), read once off their command line."""
+"""Nodes take typed options (fleet.run.nodeoptions.NodeOptions), read once off their command line."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet.nodeutil import NodeOptions, node_parser
+from fleet.run.nodeoptions import NodeOptions, node_parser
 
 PAPER = str(Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml")
 

@@ -1,4 +1,4 @@
-"""Node faults as agent outages on the sample grid (`fleet.outages`), and the engine's model of them
+"""Node faults as agent outages on the sample grid (`fleet.run.outages`), and the engine's model of them
 (issue 10: a lost, frozen or restarted agent, the same in the engine and a lockstep `fleet run`;
 the process-level equality is `test_emulator_faults.py::test_scheduled_restart_lockstep_equals_engine`)."""
 
@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from fleet.engine import simulate
-from fleet.outages import Outage, out_at, outages_of, step_at
-from fleet.scenario import Fault, ScenarioError, configure, fault_from_text, parse_scenario, with_faults
+from fleet.run.engine import simulate
+from fleet.run.outages import Outage, out_at, outages_of, step_at
+from fleet.run.scenario import Fault, ScenarioError, configure, fault_from_text, parse_scenario, with_faults
 
 
 def _f(at, node, action, down=1.0):

@@ -1,4 +1,4 @@
-"""`fleet paper` and `fleet.figures`: outputs exist and are well formed; the claim checks decide from
+"""`fleet paper` and `fleet.apps.figures`: outputs exist and are well formed; the claim checks decide from
 the numbers as stated. Short runs (--t-end 2); the full-length reproduction is marked slow."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet import paper
-from fleet.figures import moving_mean, relative_param_error, run_figures
-from fleet.metrics import METRIC_KEYS
-from fleet.scenario import CASES, CONTROLLERS, configure, load_scenario
+from fleet.apps import paper
+from fleet.apps.figures import moving_mean, relative_param_error, run_figures
+from fleet.run.metrics import METRIC_KEYS
+from fleet.run.scenario import CASES, CONTROLLERS, configure, load_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
@@ -70,7 +70,7 @@ def test_paper_figures_are_pngs(paper_out):
 
 def test_run_figures_writes_its_files(tmp_path):
     run = configure(load_scenario(SCENARIO), controller="lsmc", case="nominal", t_end=1.0)
-    from fleet.engine import simulate
+    from fleet.run.engine import simulate
 
     res = simulate(run)
     paths = run_figures(res, run, out=tmp_path / "figs", tag="nominal_lsmc")

@@ -1,4 +1,4 @@
-"""Recordings (fleet/recording.py, fleet/report.py, fleet/record_node.py's Recorder) without processes.
+"""Recordings (fleet/run/recording.py, fleet/apps/report.py, fleet/nodes/record_node.py's Recorder) without processes.
 
 - `fleet sim --record` then `fleet report`: the metrics are `fleet sim --json`'s, every key, equal;
 - the recorder's message path (wire messages as a lockstep fleet publishes them, fed to the Recorder)
@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.metrics import METRIC_KEYS
+from fleet.run.metrics import METRIC_KEYS
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "scenarios" / "paper.toml"
-FLEET = [sys.executable, "-m", "fleet.cli"]
+FLEET = [sys.executable, "-m", "fleet"]
 #: a short paper run (100 Hz control, 1.5 s: 150 steps; the engine takes well under a second)
 SIM_ARGS = [str(PAPER), "--t-end", "1.5", "--control-rate", "100"]
 DETERMINISTIC = tuple(k for k in METRIC_KEYS if k not in ("wall_s", "rtf"))
@@ -57,7 +57,7 @@ def test_sim_record_report_equals_json(sim_recording, tmp_path):
 
 
 def test_metadata_holds_scenario_options_argv(sim_recording):
-    from fleet.recording import read_recording
+    from fleet.run.recording import read_recording
 
     rec = read_recording(sim_recording[0])
     run = rec.run
@@ -98,7 +98,7 @@ def _validate_all(rec) -> int:
 
 
 def test_every_channel_validates_with_its_schema(sim_recording):
-    from fleet.recording import read_recording
+    from fleet.run.recording import read_recording
 
     rec = read_recording(sim_recording[0])
     assert {"/vessel/1/tf", "/scene", "/vessel/1/truth", "/vessel/1/control", "/vessel/1/signals"} <= set(rec.messages)
@@ -110,7 +110,7 @@ def test_foxglove_channel_is_the_sdks_schema(sim_recording):
     from foxglove.channels import FrameTransformChannel, SceneEntityChannel
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-    from fleet.recording import quaternion_zyx, read_recording
+    from fleet.run.recording import quaternion_zyx, read_recording
 
     rec = read_recording(sim_recording[0])
     ctx = foxglove.Context()
@@ -134,8 +134,8 @@ def test_foxglove_channel_is_the_sdks_schema(sim_recording):
 
 
 def test_quaternion_matches_rotation_matrix():
-    from fleet.kinematics import rotation_zyx
-    from fleet.recording import quaternion_zyx
+    from fleet.foundation.kinematics import rotation_zyx
+    from fleet.run.recording import quaternion_zyx
 
     rng = np.random.default_rng(3)
     for phi, th, psi in rng.uniform(-1.4, 1.4, size=(20, 3)):
@@ -176,7 +176,7 @@ def test_truncated_file_is_one_line_error_and_partial_reads(sim_recording, tmp_p
     cut.write_bytes(data[: len(data) * 2 // 3])
     for cmd in (["report", str(cut), "--out", str(tmp_path / "r")], ["export", str(cut), "--csv", str(tmp_path / "c")]):
         _one_line_error(_fleet(*cmd), "truncated", "--partial")
-    from fleet.recording import read_recording
+    from fleet.run.recording import read_recording
 
     rec = read_recording(cut, partial=True)
     assert not rec.complete and rec.chunks >= 1
@@ -207,7 +207,7 @@ def test_corrupt_and_foreign_files_are_one_line_errors(sim_recording, tmp_path):
 def test_foreign_mcap_is_refused(tmp_path):
     import foxglove
 
-    from fleet.recording import RecordingError, read_recording
+    from fleet.run.recording import RecordingError, read_recording
 
     f = tmp_path / "other.mcap"
     ctx = foxglove.Context()
@@ -223,13 +223,13 @@ def test_foreign_mcap_is_refused(tmp_path):
 def test_recorder_message_path_reports_engine_metrics(tmp_path):
     """The wire messages of a lockstep fleet (states, controls, telemetry, link stats, poses), as
     fleet record receives them, give the engine's metrics; the counts see every step."""
-    from fleet import keys, wire
-    from fleet.cli import run_spec_from_args
-    from fleet.engine import simulate
-    from fleet.metrics import metrics_of
-    from fleet.record_node import Recorder
-    from fleet.recording import RecordingWriter, options_of, read_recording, run_meta
-    from fleet.report import assemble, metrics_of_recording
+    from fleet.transport import keys, wire
+    from fleet.apps.cli import run_spec_from_args
+    from fleet.run.engine import simulate
+    from fleet.run.metrics import metrics_of
+    from fleet.nodes.record_node import Recorder
+    from fleet.run.recording import RecordingWriter, options_of, read_recording, run_meta
+    from fleet.apps.report import assemble, metrics_of_recording
 
     ns = type("A", (), {"scenario": str(PAPER), "controller": "blc", "case": "nominal", "reference": None,
                         "t_end": 1.0, "control_rate": 100.0, "seed": None})
@@ -284,7 +284,7 @@ def test_recorder_message_path_reports_engine_metrics(tmp_path):
 
 
 def test_step_count_tells_duplicates_gaps_and_late_start():
-    from fleet.record_node import StepCount
+    from fleet.nodes.record_node import StepCount
 
     c = StepCount()
     for s in [5, 6, 6, 8, 7, 10, 100_000]:
@@ -304,7 +304,7 @@ def test_live_foxglove_server_on_loopback_serves_the_channels(tmp_path):
     import psutil
     from websockets.sync.client import connect
 
-    from fleet.recording import RecordingWriter
+    from fleet.run.recording import RecordingWriter
 
     w = RecordingWriter(tmp_path / "live.mcap", n=1, run_meta={"source": "test"}, live_port=0)
     try:
@@ -333,9 +333,9 @@ def test_live_foxglove_server_on_loopback_serves_the_channels(tmp_path):
 def test_sweep_record_one_file_per_task_reports_its_row(tmp_path):
     """fleet sweep --record: DIR/recordings/<task>.mcap per task; each reports its row's metrics
     (a spacing cell too: the factor is in the recorded options)."""
-    from fleet.recording import read_recording
-    from fleet.report import assemble, metrics_of_recording
-    from fleet.sweep import read_rows, recording_path
+    from fleet.run.recording import read_recording
+    from fleet.apps.report import assemble, metrics_of_recording
+    from fleet.apps.sweep import read_rows, recording_path
 
     out = tmp_path / "sw"
     r = _fleet("sweep", str(PAPER), "--grid", "loss=0,20%", "--grid", "spacing=1,2", "--t-end", "0.5",
@@ -350,10 +350,10 @@ def test_sweep_record_one_file_per_task_reports_its_row(tmp_path):
 
 
 def test_recorder_without_scenario_records_states_but_no_scene(tmp_path):
-    from fleet import keys, wire
-    from fleet.record_node import Recorder
-    from fleet.recording import RecordingError, RecordingWriter, read_recording
-    from fleet.report import assemble
+    from fleet.transport import keys, wire
+    from fleet.nodes.record_node import Recorder
+    from fleet.run.recording import RecordingError, RecordingWriter, read_recording
+    from fleet.apps.report import assemble
 
     f = tmp_path / "noscen.mcap"
     w = RecordingWriter(f, n=64, run_meta={"source": "record"})
@@ -385,7 +385,7 @@ def test_unwritable_outputs_are_one_line_errors(sim_recording, tmp_path):
 
 def test_recorder_argv_takes_only_the_options_it_knows():
     """A launcher's node options (any, present or future) give a recorder command line it accepts."""
-    from fleet.record_node import parser, recorder_argv
+    from fleet.nodes.record_node import parser, recorder_argv
 
     node_args = [str(PAPER), "--controller", "lc", "--case", "nominal", "--run", "r1", "--time-mode", "lockstep",
                  "--telemetry-hz", "20.0", "--start-timeout", "120", "--stale", "drop", "--forever", "--pace", "2.0",
@@ -400,8 +400,8 @@ def test_recorder_argv_takes_only_the_options_it_knows():
 def test_the_launchers_recorder_resolves_the_run_as_its_nodes_do():
     """`fleet run --record`: the recorder gets every run option the nodes get (--input-delay, each
     --fault, --stale) and resolves the run with them, so the file's options are the run's."""
-    from fleet import record_node
-    from fleet.scenario import node_faults
+    from fleet.nodes import record_node
+    from fleet.run.scenario import node_faults
 
     node_args = [str(PAPER), "--controller", "lc", "--run", "r1", "--input-delay", "2", "--stale", "drop",
                  "--fault", "1 agent2 stop", "--fault", "2 agent2 cont", "--lease-ms", "3000", "--t-end", "3"]

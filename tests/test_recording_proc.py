@@ -21,8 +21,8 @@ import pytest
 from helpers_proc import FLEET, PAPER, REPO, START_S, FleetRun, run_deadline, wait_until
 from test_recording import DETERMINISTIC, _validate_all
 
-from fleet.metrics import METRIC_KEYS
-from fleet.recording import FLUSH_S, RecordingError, read_recording
+from fleet.run.metrics import METRIC_KEYS
+from fleet.run.recording import FLUSH_S, RecordingError, read_recording
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""Reference trajectories (fleet.reference): analytic derivatives against central differences, and
+"""Reference trajectories (fleet.foundation.reference): analytic derivatives against central differences, and
 the geometry each kind promises."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fleet.reference import KINDS, Trajectory, evaluate, pack, reference_eval
+from fleet.foundation.reference import KINDS, Trajectory, evaluate, pack, reference_eval
 
 EPS = np.finfo(float).eps
 

@@ -31,9 +31,9 @@ def test_playback_advances_with_speed_and_stops_at_the_end():
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory) -> Path:
-    from fleet.cli import run_spec_from_args
-    from fleet.engine import simulate
-    from fleet.recording import options_of, record_sim, run_meta
+    from fleet.apps.cli import run_spec_from_args
+    from fleet.run.engine import simulate
+    from fleet.run.recording import options_of, record_sim, run_meta
 
     ns = argparse.Namespace(scenario=str(PAPER), controller="blc", case="nominal", reference=None, t_end=2.0,
                             control_rate=100.0, seed=None)
@@ -46,7 +46,7 @@ def recording(tmp_path_factory) -> Path:
 
 
 def test_frame_at_is_the_recorded_step(recording):
-    from fleet.recording import read_recording
+    from fleet.run.recording import read_recording
     from viewer.replay import ReplayApp
 
     app = ReplayApp(read_recording(recording))
@@ -60,8 +60,8 @@ def test_frame_at_is_the_recorded_step(recording):
 def test_scrub_moves_the_scene_to_the_recorded_poses(recording):
     import viser
 
-    from fleet.recording import read_recording
-    from fleet.session import free_tcp_port
+    from fleet.run.recording import read_recording
+    from fleet.transport.session import free_tcp_port
     from viewer.replay import ReplayApp
 
     app = ReplayApp(read_recording(recording))
@@ -88,7 +88,7 @@ def test_scrub_moves_the_scene_to_the_recorded_poses(recording):
 def test_replay_of_a_bad_file_is_one_line(tmp_path):
     f = tmp_path / "x.mcap"
     f.write_bytes(b"junk")
-    r = subprocess.run([sys.executable, "-m", "fleet.cli", "replay", str(f)], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "fleet", "replay", str(f)], capture_output=True, text=True,
                        cwd=REPO, timeout=120)
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines() == [f"fleet replay: {f}: not an MCAP file (bad magic; 4 bytes)"]
@@ -96,10 +96,10 @@ def test_replay_of_a_bad_file_is_one_line(tmp_path):
 
 def test_late_start_recording_replays_from_its_first_step(tmp_path):
     """A recorder that joined a running fleet: the replay (and report) starts at its first step."""
-    from fleet import keys, wire
-    from fleet.cli import run_spec_from_args
-    from fleet.record_node import Recorder
-    from fleet.recording import RecordingWriter, options_of, read_recording, run_meta
+    from fleet.transport import keys, wire
+    from fleet.apps.cli import run_spec_from_args
+    from fleet.nodes.record_node import Recorder
+    from fleet.run.recording import RecordingWriter, options_of, read_recording, run_meta
     from viewer.replay import ReplayApp
 
     ns = argparse.Namespace(scenario=str(PAPER), controller="blc", case="nominal", reference=None, t_end=1.0,

@@ -28,8 +28,8 @@ from helpers_proc import (FLEET, PAPER, REPO, START_S, FleetRun, ProcGroup, free
                           wait_until, zenoh_client)
 from test_recording import DETERMINISTIC
 
-from fleet import keys, wire
-from fleet.recording import RecordingError, read_recording
+from fleet.transport import keys, wire
+from fleet.run.recording import RecordingError, read_recording
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # a hang guard; the waits have derived deadlines
 
@@ -100,7 +100,7 @@ def test_record_without_scenario_reports_the_runs_metrics(tmp_path):
 
 
 def test_viewer_learns_the_fleets_scenario_formation_and_netem_spec(tmp_path):
-    from fleet.scenario import load_scenario
+    from fleet.run.scenario import load_scenario
     from viewer.app import ViewerNode, fleet_scenario
 
     spec = "delay 10ms"

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from fleet.launcher import REALTIME_MAX_MISSED, REALTIME_MIN_FACTOR, realtime_kept, run_status
+from fleet.apps.launcher import REALTIME_MAX_MISSED, REALTIME_MIN_FACTOR, realtime_kept, run_status
 
 
 @pytest.mark.parametrize(("sim_s", "wall_s", "late", "kept"), [

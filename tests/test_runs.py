@@ -1,4 +1,4 @@
-"""fleet/runs.py: the registry of fleets running on this machine, and `fleet netem` without flags.
+"""fleet/apps/runs.py: the registry of fleets running on this machine, and `fleet netem` without flags.
 
 Issue 10, finding 9: `fleet netem`'s defaults (`--run default`, port 7447) never matched what
 `fleet run` starts (`run-<pid>`, a random port). Now the launcher registers its run and the
@@ -16,7 +16,7 @@ import tempfile
 
 import pytest
 
-from fleet import runs
+from fleet.apps import runs
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Scenario files (fleet.scenario): the paper scenario resolves to the paper's arrays, and every kind
+"""Scenario files (fleet.run.scenario): the paper scenario resolves to the paper's arrays, and every kind
 of mistake raises ScenarioError naming the source and the field."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from fleet.scenario import ScenarioError, configure, load_scenario, parse_scenario
+from fleet.run.scenario import ScenarioError, configure, load_scenario, parse_scenario
 
 SRC = "edited/paper-copy.toml"
 

@@ -21,8 +21,8 @@ from collections.abc import Callable, Iterator
 import pytest
 import zenoh
 
-from fleet import keys, wire
-from fleet.session import (
+from fleet.transport import keys, wire
+from fleet.transport.session import (
     add_zenoh_args,
     config_from_args,
     declare_lockstep_publisher,
@@ -105,13 +105,13 @@ def wait_until(cond: Callable[[], bool], timeout: float, what: str) -> None:
 
 
 def start_router(port: int, *extra: str) -> Proc:
-    return Proc([PY, "-m", "fleet.router", "--listen", f"tcp/127.0.0.1:{port}", *extra])
+    return Proc([PY, "-m", "fleet.transport.router", "--listen", f"tcp/127.0.0.1:{port}", *extra])
 
 
 CLIENT = textwrap.dedent(
     """
     import sys
-    from fleet.session import make_config, open_session
+    from fleet.transport.session import make_config, open_session
     endpoint, token = sys.argv[1], sys.argv[2]
     with open_session(make_config(mode="client", connect=[endpoint])) as s:
         s.liveliness().declare_token(token)
@@ -432,7 +432,7 @@ def test_router_signal_exits_0_promptly(sig):
 
 
 def test_router_refuses_non_loopback_listen():
-    r = subprocess.run([PY, "-m", "fleet.router", "--listen", "tcp/192.0.2.1:7447"],
+    r = subprocess.run([PY, "-m", "fleet.transport.router", "--listen", "tcp/192.0.2.1:7447"],
                        capture_output=True, text=True, timeout=20)
     assert r.returncode == 2
     assert "allow-nonlocal" in r.stderr and r.stdout == ""
@@ -440,7 +440,7 @@ def test_router_refuses_non_loopback_listen():
 
 def test_router_port_in_use_fails_cleanly(router):
     _, ep = router
-    r = subprocess.run([PY, "-m", "fleet.router", "--listen", ep], capture_output=True, text=True,
+    r = subprocess.run([PY, "-m", "fleet.transport.router", "--listen", ep], capture_output=True, text=True,
                        timeout=20)
     assert r.returncode == 1 and "cannot open session" in r.stderr
 
@@ -450,7 +450,7 @@ def test_unclosed_router_session_with_callback_subscriber_still_exits():
     port = free_tcp_port()
     code = textwrap.dedent(
         f"""
-        from fleet.session import make_config, open_session
+        from fleet.transport.session import make_config, open_session
         cm = open_session(make_config(mode="router", port={port}))
         s = cm.__enter__()
         s.declare_subscriber("fleet/x/**", lambda sample: None)

@@ -1,8 +1,8 @@
 """Stale-neighbour policies (issue 4, "Stale policies"), measured in the single-process engine.
 
-Link cuts happen mid-run through `fleet.sweep.ScheduledLinks` (timed `LinkBus.apply_update`s around
-`fleet.engine.simulate`, no engine change). What each agent actually used is recorded by replacing
-`fleet.engine.NeighbourTable` with a subclass that logs every `view` (the weights it returned).
+Link cuts happen mid-run through `fleet.apps.sweep.ScheduledLinks` (timed `LinkBus.apply_update`s around
+`fleet.run.engine.simulate`, no engine change). What each agent actually used is recorded by replacing
+`fleet.run.engine.NeighbourTable` with a subclass that logs every `view` (the weights it returned).
 Runs are at 100 Hz control (the plant keeps its 1 kHz RK4).
 """
 
@@ -24,7 +24,7 @@ H = 1.0 / HZ
 
 def scenario(*, reference: str | None = None, b: str | None = None, line: bool = False, in_formation: bool = False):
     """The paper scenario, optionally with another reference, b vector or a steady straight line."""
-    from fleet.scenario import configure, parse_scenario
+    from fleet.run.scenario import configure, parse_scenario
 
     text = PAPER_TOML.read_text()
     if reference:
@@ -62,19 +62,19 @@ def simulate_with(sc, *, policy: str, netem: str, schedule=(), t_end: float, con
                   timeout: float = 0.5, case: str = "nominal", compiled: bool | None = None):
     """compiled None: the compiled engine, or its per-sample reference path while the `recorded`
     fixture logs the NeighbourTable views (only that path has tables to log)."""
-    import fleet.engine
-    from fleet.engine import simulate
-    from fleet.linkbus import LinkBus
-    from fleet.metrics import metrics_of
-    from fleet.scenario import configure
-    from fleet.sweep import ScheduledLinks
+    import fleet.run.engine
+    from fleet.run.engine import simulate
+    from fleet.run.linkbus import LinkBus
+    from fleet.run.metrics import metrics_of
+    from fleet.run.scenario import configure
+    from fleet.apps.sweep import ScheduledLinks
     from netem.spec import parse_netem_spec
 
     run = configure(sc, controller=controller, case=case, t_end=t_end, control_hz=HZ)
     bus = LinkBus(spec=parse_netem_spec(netem), n=run.n, adjacency=sc.adjacency, seed=run.seed)
     links = ScheduledLinks(bus, list(schedule))
     if compiled is None:
-        compiled = fleet.engine.NeighbourTable is NeighbourTable
+        compiled = fleet.run.engine.NeighbourTable is NeighbourTable
     res = simulate(run, links=links, stale=StalePolicy.from_table(policy=policy, timeout=timeout), record_theta=False,
                    compiled=compiled)
     assert [a[2] for a in links.applied] == [s[1] for s in schedule]
@@ -92,10 +92,10 @@ def k_at(t: float) -> int:
 
 @pytest.fixture
 def recorded(monkeypatch):
-    import fleet.engine
+    import fleet.run.engine
 
     RecordingTable.log = []
-    monkeypatch.setattr(fleet.engine, "NeighbourTable", RecordingTable)
+    monkeypatch.setattr(fleet.run.engine, "NeighbourTable", RecordingTable)
     return RecordingTable.log
 
 

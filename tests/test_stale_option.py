@@ -29,7 +29,7 @@ def test_stale_option_reaches_every_node_and_lockstep_equals_the_engine(tmp_path
 
 
 def test_bad_stale_value_is_refused(capsys):
-    from fleet.cli import main
+    from fleet.apps.cli import main
 
     with pytest.raises(SystemExit) as exc:
         main(["sim", str(PAPER), "--stale", "maybe"])

@@ -1,4 +1,4 @@
-"""`fleet.nodeutil.StopFlag`: the stop event of every node and launcher survives any number of signals.
+"""`fleet.transport.nodeutil.StopFlag`: the stop event of every node and launcher survives any number of signals.
 
 A killed launcher's nodes each get several SIGTERMs within microseconds (the kernel sends the
 parent-death signal each time one of the dead launcher's threads exits); a handler that took the
@@ -18,7 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 CHILD = textwrap.dedent(
     """
     import signal, sys
-    from fleet.nodeutil import StopFlag
+    from fleet.transport.nodeutil import StopFlag
     flag = StopFlag()
     # hold the event's own lock, as a first handler does while a second signal arrives
     with flag.event._cond:
@@ -40,7 +40,7 @@ def test_signals_while_the_event_lock_is_held_neither_deadlock_nor_get_lost():
 
 
 def test_flag_without_handlers_is_a_plain_event():
-    from fleet.nodeutil import StopFlag
+    from fleet.transport.nodeutil import StopFlag
 
     flag = StopFlag(install=False)
     assert not flag and not flag.is_set() and flag.wait(0.0) is False
@@ -51,7 +51,7 @@ def test_flag_without_handlers_is_a_plain_event():
 def test_restore_puts_back_the_previous_handlers():
     import signal
 
-    from fleet.nodeutil import StopFlag
+    from fleet.transport.nodeutil import StopFlag
 
     before = signal.getsignal(signal.SIGTERM)
     flag = StopFlag()
@@ -63,7 +63,7 @@ def test_restore_puts_back_the_previous_handlers():
 NODE = textwrap.dedent(
     """
     import os
-    from fleet.nodeutil import StopFlag
+    from fleet.transport.nodeutil import StopFlag
     flag = StopFlag()
     print(os.getpid(), flush=True)
     flag.wait()
@@ -73,7 +73,7 @@ NODE = textwrap.dedent(
 LAUNCHER = textwrap.dedent(
     """
     import subprocess, sys, time
-    from fleet.nodeutil import child_env
+    from fleet.transport.nodeutil import child_env
     # no parent-death signal on purpose: the orphan guard alone must stop the node
     node = subprocess.Popen([sys.executable, "-c", sys.argv[1]], env=child_env(), stdout=subprocess.PIPE, text=True)
     print(node.stdout.readline().strip(), flush=True)
@@ -91,7 +91,7 @@ def test_a_node_whose_launcher_dies_stops_without_the_kernel_signal():
     import psutil
     from helpers_proc import wait_until
 
-    from fleet.nodeutil import PARENT_POLL_S
+    from fleet.transport.nodeutil import PARENT_POLL_S
 
     launcher = subprocess.Popen([sys.executable, "-c", LAUNCHER, NODE], cwd=str(REPO), stdout=subprocess.PIPE,
                                 text=True, start_new_session=True)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 PAPER_TOML = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
-from fleet import sweep
+from fleet.apps import sweep
 
 FAST = ["--t-end", "2", "--control-rate", "100", "--no-progress"]
 GRID = ["--grid", "delay=0,50ms", "--grid", "loss=0,20%"]
@@ -126,7 +126,7 @@ def test_small_grid_writes_results_heatmaps_and_summary(local_sweep):
 
 def test_a_row_is_what_fleet_sim_prints(local_sweep, capsys):
     """Same scenario, netem words and seed: the row's metrics are `fleet sim --json`'s."""
-    from fleet.cli import cmd_sim
+    from fleet.apps.cli import cmd_sim
 
     row = next(r for r in rows_of(local_sweep) if r["task"] == "blc/seed=2/delay=50ms/loss=20%")
     capsys.readouterr()
@@ -190,9 +190,9 @@ def test_grid_may_grow_but_options_may_not_change(local_sweep, tmp_path, capsys)
 
 
 def test_a_crashing_cell_is_recorded_and_the_rest_complete(tmp_path, monkeypatch):
-    import fleet.engine
+    import fleet.run.engine
 
-    real = fleet.engine.simulate
+    real = fleet.run.engine.simulate
 
     def flaky(run, *, links=None, **kw):
         d = links.spec.default
@@ -200,7 +200,7 @@ def test_a_crashing_cell_is_recorded_and_the_rest_complete(tmp_path, monkeypatch
             raise RuntimeError("injected failure")
         return real(run, links=links, **kw)
 
-    monkeypatch.setattr(fleet.engine, "simulate", flaky)
+    monkeypatch.setattr(fleet.run.engine, "simulate", flaky)
     out = tmp_path / "crash"
     argv = [str(PAPER_TOML), *GRID, *FAST, "--out", str(out)]
     assert sweep.main(argv) == 0
@@ -215,7 +215,7 @@ def test_a_crashing_cell_is_recorded_and_the_rest_complete(tmp_path, monkeypatch
     assert "## Crashes" in (out / "summary.md").read_text()
     assert (out / "heatmap_consensus_error.png").exists()
     # a resume keeps the crash unless asked to retry it; then the newest row wins
-    monkeypatch.setattr(fleet.engine, "simulate", real)
+    monkeypatch.setattr(fleet.run.engine, "simulate", real)
     assert sweep.main(argv) == 0 and len(rows_of(out)) == 4
     assert sweep.main(argv + ["--retry-crashed"]) == 0
     rows2 = rows_of(out)
@@ -277,7 +277,7 @@ def test_jobs_2_gives_the_local_results(local_sweep, tmp_path):
 @pytest.mark.slow
 def test_lockstep_engine_gives_the_inprocess_numbers(local_sweep, tmp_path):
     """Real processes over Zenoh (`fleet run --mode lockstep`) vs the in-process engine, same seeds."""
-    from fleet.metrics import METRIC_KEYS
+    from fleet.run.metrics import METRIC_KEYS
 
     out = tmp_path / "lockstep"
     argv = [str(PAPER_TOML), "--grid", "delay=50ms", "--grid", "loss=0,20%", "--controller", "blc", *FAST,
@@ -350,7 +350,7 @@ def test_ctrl_c_stops_the_sweep_and_a_rerun_completes_it(tmp_path):
 
     out = tmp_path / "intr"
     cmd = _with_seeds(_with_t_end(sweep_argv(out), INTR_T_END), INTR_SEEDS)
-    argv = [sys.executable, "-m", "fleet.cli", "sweep", *cmd]
+    argv = [sys.executable, "-m", "fleet", "sweep", *cmd]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     jl = out / sweep.RESULTS_JSONL
     deadline = time.monotonic() + 150  # a cold numba cache (someone edited the engine) compiles first

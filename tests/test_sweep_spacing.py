@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet import sweep
-from fleet.scenario import load_scenario
+from fleet.apps import sweep
+from fleet.run.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 ACOUSTIC = ROOT / "scenarios" / "acoustic.toml"
@@ -25,7 +25,7 @@ def test_spacing_axis_parses_and_refuses_units_and_non_positive():
 
 
 def test_scale_spacing_scales_delta_and_moves_each_start_with_its_slot():
-    from fleet.formation import slot_offsets
+    from fleet.foundation.formation import slot_offsets
 
     sc = load_scenario(ACOUSTIC)
     wide = sweep.scale_spacing(sc, factor=3.0)
@@ -54,10 +54,10 @@ def test_spacing_sweep_over_the_acoustic_channel(tmp_path):
     """spacing=1 is the scenario itself (the row equals `fleet sim`'s numbers); 60x wider (600 m
     edges, ~0.4 s of propagation delay per pose) tracks far worse."""
     from agents.neighbours import StalePolicy
-    from fleet.engine import simulate
-    from fleet.linkbus import LinkBus
-    from fleet.metrics import metrics_of
-    from fleet.scenario import configure
+    from fleet.run.engine import simulate
+    from fleet.run.linkbus import LinkBus
+    from fleet.run.metrics import metrics_of
+    from fleet.run.scenario import configure
     from netem.spec import NetemSpec
 
     out = tmp_path / "sp"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet.session import make_config
+from fleet.transport.session import make_config
 
 
 def make_certs(d: Path) -> tuple[Path, Path, Path]:
@@ -60,7 +60,7 @@ def test_tls_options_go_to_zenoh_and_are_checked(tmp_path):
 
 
 def test_fleet_run_tls_options_are_checked(tmp_path, capsys):
-    from fleet.launcher import main
+    from fleet.apps.launcher import main
 
     ca = tmp_path / "ca.pem"
     ca.write_text("x")

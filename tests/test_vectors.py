@@ -8,7 +8,7 @@ import pytest
 
 import agents.controllers as ctl
 from agents.vectors import DIAG, GAINS, STATE, Entry, NamedVector
-from fleet.scenario import ControllerTable
+from fleet.run.scenario import ControllerTable
 
 
 @pytest.mark.parametrize("vec", [GAINS, STATE, DIAG], ids=lambda v: v.title)
@@ -68,7 +68,7 @@ def test_the_docstring_shows_the_tables():
 def test_disturbance_vector_is_what_the_plant_evaluates(paper_text):
     """A case's [disturbance] packs by name, and plant.dynamics.disturbance of the named parts is
     the formula amplitude sin(omega t + phase) + constant at a test time."""
-    from fleet.scenario import configure, parse_scenario
+    from fleet.run.scenario import configure, parse_scenario
     from plant.dynamics import disturbance
     from plant.vectors import DISTURBANCE
 

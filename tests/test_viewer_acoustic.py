@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet import keys, wire
-from fleet.scenario import load_scenario
+from fleet.transport import keys, wire
+from fleet.run.scenario import load_scenario
 from netem.spec import parse_link_spec
 from viewer import scene as S
 from viewer import validate as V
@@ -99,7 +99,7 @@ def test_scene_draws_acoustic_colours_and_range_rings():
     the range rings appear only when asked for and when a vessel has a range."""
     import viser
 
-    from fleet.session import free_tcp_port
+    from fleet.transport.session import free_tcp_port
 
     server = viser.ViserServer(host="127.0.0.1", port=free_tcp_port(), verbose=False)
     try:
@@ -129,7 +129,7 @@ def test_gui_links_panel_shows_the_acoustic_words_and_snr():
     fleet's spec; the link table shows each acoustic link's SNR and delivery probability."""
     import viser
 
-    from fleet.session import free_tcp_port
+    from fleet.transport.session import free_tcp_port
 
     server = viser.ViserServer(host="127.0.0.1", port=free_tcp_port(), verbose=False)
     try:

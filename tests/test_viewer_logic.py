@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.formation import shape_error, slot_offsets, undirected_edges
-from fleet.scenario import load_scenario
+from fleet.foundation.formation import shape_error, slot_offsets, undirected_edges
+from fleet.run.scenario import load_scenario
 from viewer import validate as v
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -19,9 +19,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent / "browser"))
 import fleetproc as fp  # noqa: E402
 
-from fleet import wire  # noqa: E402
-from fleet.scenario import load_scenario  # noqa: E402
-from fleet.session import make_config, open_session  # noqa: E402
+from fleet.transport import wire  # noqa: E402
+from fleet.run.scenario import load_scenario  # noqa: E402
+from fleet.transport.session import make_config, open_session  # noqa: E402
 from viewer.app import ViewerNode, ingress_downsampling  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]  # a hang guard; the waits have derived deadlines
@@ -227,7 +227,7 @@ def test_without_a_scenario_the_graph_is_learnt_from_the_traffic(fleet):
 
 def test_viewer_cli_exits_cleanly_on_sigterm(fleet):
     ep, _ = fleet
-    from fleet.session import free_tcp_port
+    from fleet.transport.session import free_tcp_port
 
     v, url = fp.start_viewer(ep, RUN, free_tcp_port())
     try:

@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from fleet.kinematics import rotation_zyx
-from fleet.session import free_tcp_port
+from fleet.foundation.kinematics import rotation_zyx
+from fleet.transport.session import free_tcp_port
 from viewer import scene as S
 from viewer import validate as V
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet import keys, wire
-from fleet.scenario import load_scenario
+from fleet.transport import keys, wire
+from fleet.run.scenario import load_scenario
 from viewer.app import LinkWindow, ViewerNode
 
 ROOT = Path(__file__).resolve().parents[1]

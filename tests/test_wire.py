@@ -1,4 +1,4 @@
-"""Wire format (fleet.wire) and key expressions (fleet.keys): round trips, strict decoding."""
+"""Wire format (fleet.transport.wire) and key expressions (fleet.transport.keys): round trips, strict decoding."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fleet import keys, wire
-from fleet.wire import (
+from fleet.transport import keys, wire
+from fleet.transport.wire import (
     WIRE_VERSION,
     Clock,
     Membership,
@@ -481,7 +481,7 @@ def _info(**kw) -> RunInfo:
 
 
 def test_run_info_text_bound_is_the_scenario_files():
-    from fleet.scenario import MAX_FILE_BYTES
+    from fleet.run.scenario import MAX_FILE_BYTES
 
     assert wire.MAX_TEXT == MAX_FILE_BYTES
     big = "#" * (wire.MAX_TEXT - 1) + "\n"  # the largest scenario file passes
@@ -514,9 +514,9 @@ def test_run_info_round_trips_the_run(tmp_path):
     import argparse
     from pathlib import Path
 
-    from fleet.nodeutil import NodeOptions
-    from fleet.runspec import run_info_of, run_spec_from_args, run_spec_from_info
-    from fleet.scenario import read_scenario_text
+    from fleet.run.nodeoptions import NodeOptions
+    from fleet.run.runspec import run_info_of, run_spec_from_args, run_spec_from_info
+    from fleet.run.scenario import read_scenario_text
 
     paper = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
     args = argparse.Namespace(scenario=str(paper), controller="lc", case="noise", reference="shared", t_end=2.5,

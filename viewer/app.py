@@ -16,7 +16,7 @@ state and drawing happen in the update loop (:meth:`ViewerNode.run`), which owns
 runs those on a thread pool: shared state is under one lock).
 
 Without ``--scenario`` the viewer takes the scenario of the run registered on this machine
-(fleet/runs.py), else asks the fleet's plant (``fleet/<run>/info``, a `wire.RunInfo`: the scenario's
+(fleet/apps/runs.py), else asks the fleet's plant (``fleet/<run>/info``, a `wire.RunInfo`: the scenario's
 text and the run's options; :func:`fleet_scenario`), which works from any host. With no plant
 answering it learns the vessels and the graph from the traffic (states and link statistics) and the
 formation from the next Formation message; the reference trajectory is then unknown and the slots are
@@ -40,12 +40,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from fleet import keys, wire
-from fleet.formation import shape_error, slot_offsets, undirected_edges
-from fleet.nodeutil import RUN_INFO_TIMEOUT_S, StopFlag
-from fleet.options import port_value, rate_hz
-from fleet.runs import live_runs, resolve_args
-from fleet.session import add_zenoh_args, config_from_args, declare_lockstep_publisher, open_session
+from fleet.transport import keys, wire
+from fleet.foundation.formation import shape_error, slot_offsets, undirected_edges
+from fleet.transport.nodeutil import RUN_INFO_TIMEOUT_S, StopFlag
+from fleet.transport.options import port_value, rate_hz
+from fleet.apps.runs import live_runs, resolve_args
+from fleet.transport.session import add_zenoh_args, config_from_args, declare_lockstep_publisher, open_session
 from viewer import validate as V
 
 __all__ = ["Result", "ViewerNode", "LinkWindow", "FleetScenario", "fleet_scenario", "build_parser", "main",
@@ -141,9 +141,9 @@ class _Vessel:
 class ViewerNode:
     """The viewer's state and wiring (see the module docstring).
 
-    ``session``: an open zenoh session (``fleet.session.open_session``), or None for a node that
+    ``session``: an open zenoh session (``fleet.transport.session.open_session``), or None for a node that
     cannot publish (pure state tests). ``server``: a ``viser.ViserServer`` or None (no scene, no
-    GUI). ``scenario``: a ``fleet.scenario.Scenario`` giving the graph, the initial Delta and the
+    GUI). ``scenario``: a ``fleet.run.scenario.Scenario`` giving the graph, the initial Delta and the
     reference trajectory; else they are learnt from the traffic.
     """
 
@@ -860,13 +860,13 @@ class FleetScenario(NamedTuple):
 
 
 def fleet_scenario(session: Any, *, run: str, timeout: float = RUN_INFO_TIMEOUT_S, stop: Any = None) -> FleetScenario:
-    """The scenario of run ``run`` as its plant describes it (``keys.run_info``, `fleet.wire.RunInfo`):
-    the TOML text parsed with `fleet.scenario.parse_scenario`, as if given with --scenario; asked for up to
+    """The scenario of run ``run`` as its plant describes it (``keys.run_info``, `fleet.transport.wire.RunInfo`):
+    the TOML text parsed with `fleet.run.scenario.parse_scenario`, as if given with --scenario; asked for up to
     ``timeout`` s. No plant answering (or an unusable description) is a scenario of None and a note
     saying so: the viewer then learns the vessels and the graph from the traffic."""
-    from fleet.nodeutil import fetch_run_info
-    from fleet.runspec import run_spec_from_info
-    from fleet.scenario import ScenarioError
+    from fleet.transport.nodeutil import fetch_run_info
+    from fleet.run.runspec import run_spec_from_info
+    from fleet.run.scenario import ScenarioError
 
     info = fetch_run_info(session, run=run, timeout=timeout, stop=stop)
     if info is None:
@@ -909,7 +909,7 @@ def start_viser(host: str, port: int):
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        resolve_args(args)  # no --run/--connect: the fleet this machine runs (fleet/runs.py)
+        resolve_args(args)  # no --run/--connect: the fleet this machine runs (fleet/apps/runs.py)
         if args.scenario is None:
             args.scenario = next((r["scenario"] for r in live_runs() if r["run"] == args.run), None)
         keys.validate_run(args.run)
@@ -920,7 +920,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     scenario = None
     if args.scenario:
-        from fleet.scenario import ScenarioError, load_scenario
+        from fleet.run.scenario import ScenarioError, load_scenario
 
         try:
             scenario = load_scenario(args.scenario)

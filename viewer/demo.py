@@ -28,9 +28,9 @@ import threading
 import time
 from pathlib import Path
 
-from fleet.nodeutil import StopFlag, child_env, die_with_parent
-from fleet.options import pace_value, port_value, positive_seconds, rate_hz
-from fleet.session import free_tcp_port, make_config
+from fleet.transport.nodeutil import StopFlag, child_env, die_with_parent
+from fleet.transport.options import pace_value, port_value, positive_seconds, rate_hz
+from fleet.transport.session import free_tcp_port, make_config
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "paper.toml"
@@ -132,7 +132,7 @@ class FleetChild:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from fleet.scenario import ScenarioError, load_scenario
+    from fleet.run.scenario import ScenarioError, load_scenario
     from viewer.app import ingress_downsampling, run_viewer, start_viser, warm_up
 
     try:
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     rid = f"demo-{os.getpid()}"
     endpoint = f"tcp/127.0.0.1:{rport}"
     fleet_argv = [
-        sys.executable, "-m", "fleet.cli", "run", str(args.scenario), "--mode", args.mode, "--reference",
+        sys.executable, "-m", "fleet", "run", str(args.scenario), "--mode", args.mode, "--reference",
         args.reference, "--forever", "--run", rid, "--port", str(rport), "--controller", args.controller,
         "--case", args.case,
     ]
@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         print(f"fleet demo: {ready}", flush=True)
         if args.foxglove is not None:
-            from fleet.record_node import start_live_recorder
+            from fleet.nodes.record_node import start_live_recorder
 
             live = start_live_recorder(port=args.foxglove, endpoint=endpoint, run_id=rid, scenario=str(args.scenario),
                                        node_args=["--controller", args.controller, "--case", args.case,
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         except Exception:  # noqa: BLE001
             pass
         if live is not None:
-            from fleet.record_node import stop_recorder
+            from fleet.nodes.record_node import stop_recorder
 
             if stop_recorder(live, timeout=10.0) is None:
                 live.kill()

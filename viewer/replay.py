@@ -1,6 +1,6 @@
 """`fleet replay FILE.mcap`: the viewer's scene and plots from a recording, with a time slider.
 
-The recording is read once (fleet.recording, fleet.report.assemble: the true poses of every control
+The recording is read once (fleet.run.recording, fleet.apps.report.assemble: the true poses of every control
 step, the plotted signals, the link statistics); the 3D scene is the live viewer's own
 `viewer.scene.FleetScene`, the plots the same three (|e_i|, |tau_i|, delivered ratio per link, over
 the last ``window_s`` of the replayed time). GUI: a time slider (scrub), play/pause, speed.
@@ -100,7 +100,7 @@ class ReplayApp:
     """The replay of one recording: data, playback clock, and (once attached) scene and GUI."""
 
     def __init__(self, rec, *, window_s: float = 30.0) -> None:
-        from fleet.report import assemble
+        from fleet.apps.report import assemble
 
         self.rec = rec
         self.rr = assemble(rec)
@@ -267,8 +267,8 @@ class ReplayApp:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from fleet.options import port_value
-    from fleet.recording import RecordingError, read_recording
+    from fleet.transport.options import port_value
+    from fleet.run.recording import RecordingError, read_recording
 
     p = argparse.ArgumentParser(prog="fleet replay", description="Replay a recording in the viewer (scrub, play, speed).")
     p.add_argument("file", metavar="FILE.mcap")

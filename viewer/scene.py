@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from fleet import keys
+from fleet.transport import keys
 
 __all__ = [
     "VesselStatus",
@@ -333,10 +333,10 @@ class FleetScene:
         self.range_rings = sc.add_line_segments("/fleet/links/range", empty, (70, 130, 200), thickness=0.05)
         self.range_rings.visible = False
         self._range_key: bytes | None = None
-        self.ref_path = sc.add_line_segments("/fleet/reference/path", empty, (90, 90, 110), thickness=0.06)
+        self.ref_path = sc.add_line_segments("/fleet/foundation/reference/path", empty, (90, 90, 110), thickness=0.06)
         self.ref_path.visible = False
         self.ref_point = sc.add_icosphere(
-            "/fleet/reference/point", radius=0.25, color=(60, 60, 70), position=(0.0, 0.0, 1e4)
+            "/fleet/foundation/reference/point", radius=0.25, color=(60, 60, 70), position=(0.0, 0.0, 1e4)
         )
         self.gizmo = sc.add_transform_controls(
             "/fleet/slots/frame/gizmo", scale=2.5, disable_rotations=True, depth_test=False,

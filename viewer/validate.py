@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fleet.formation import slot_offsets, undirected_edges
+from fleet.foundation.formation import slot_offsets, undirected_edges
 
 __all__ = [
     "InputError",
@@ -119,7 +119,7 @@ def validate_delta(
     delta: np.ndarray, adjacency: np.ndarray, *, max_abs: float = MAX_OFFSET_M
 ) -> FormationEdit:
     """Check a full Delta: shape, finite, in range, antisymmetric, attitude offsets 0, and
-    consistent around every cycle of the graph (via ``fleet.formation.slot_offsets``)."""
+    consistent around every cycle of the graph (via ``fleet.foundation.formation.slot_offsets``)."""
     d = np.asarray(delta, dtype=float)
     a = np.asarray(adjacency, dtype=float)
     n = a.shape[0]

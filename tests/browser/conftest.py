@@ -62,7 +62,7 @@ def open_page(browser):
 @pytest.fixture(scope="module")
 def fake_setup():
     """Router + fake fleet + `fleet viewer` (a subprocess) on loopback: (endpoint, run, fake, url)."""
-    from fleet.session import free_tcp_port
+    from fleet.transport.session import free_tcp_port
 
     run = f"brw{os.getpid()}"
     procs = []

@@ -31,10 +31,10 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from fleet import keys, wire  # noqa: E402
-from fleet.formation import slot_offsets  # noqa: E402
-from fleet.scenario import load_scenario  # noqa: E402
-from fleet.session import add_zenoh_args, config_from_args, open_session  # noqa: E402
+from fleet.transport import keys, wire  # noqa: E402
+from fleet.foundation.formation import slot_offsets  # noqa: E402
+from fleet.run.scenario import load_scenario  # noqa: E402
+from fleet.transport.session import add_zenoh_args, config_from_args, open_session  # noqa: E402
 
 
 def emit(obj: dict) -> None:
@@ -112,7 +112,7 @@ class FakeFleet:
             ok, err = True, None
             if self.spec is not None:
                 try:
-                    from fleet.linkbus import merge_update
+                    from fleet.run.linkbus import merge_update
 
                     new = merge_update(self.spec, m.spec)
                     new.check_vessels(n_vessels=self.n)

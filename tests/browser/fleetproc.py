@@ -143,11 +143,11 @@ class Proc:
 
 
 def start_router(run: str | None = None, port: int | None = None) -> tuple[Proc, str]:
-    from fleet.session import free_tcp_port
+    from fleet.transport.session import free_tcp_port
 
     port = port or free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
-    args = [PY, "-m", "fleet.router", "--listen", ep] + (["--run", run] if run else [])
+    args = [PY, "-m", "fleet.transport.router", "--listen", ep] + (["--run", run] if run else [])
     p = Proc(args, name="router")
     try:
         p.wait_line("router listening on", timeout=START_S)
@@ -169,7 +169,7 @@ def start_fake_fleet(endpoint: str, run: str, scenario: Path = PAPER, rate: floa
 
 
 def start_viewer(endpoint: str, run: str, port: int, scenario: Path | None = PAPER, extra: list[str] | None = None) -> tuple[Proc, str]:
-    args = [PY, "-m", "fleet.cli", "viewer", "--connect", endpoint, "--run", run, "--port", str(port)]
+    args = [PY, "-m", "fleet", "viewer", "--connect", endpoint, "--run", run, "--port", str(port)]
     if scenario is not None:
         args += ["--scenario", str(scenario)]
     args += extra or []

@@ -44,9 +44,9 @@ def readme_screenshot(vp: ViewerPage, path: Path, *, settle_s: float = 1.5) -> P
 def _one(args) -> bool:
     from playwright.sync_api import sync_playwright
 
-    from fleet.session import free_tcp_port
+    from fleet.transport.session import free_tcp_port
 
-    demo = fp.Proc([fp.PY, "-m", "fleet.cli", "demo", "--port", str(free_tcp_port())], name="demo")
+    demo = fp.Proc([fp.PY, "-m", "fleet", "demo", "--port", str(free_tcp_port())], name="demo")
     try:
         line = demo.wait_line("viewer ready", timeout=240)
         url = line.split("url=", 1)[1].split()[0]

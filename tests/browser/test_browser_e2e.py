@@ -28,10 +28,10 @@ import numpy as np
 import pytest
 
 import fleetproc as fp
-from fleet import keys, wire
-from fleet.formation import shape_error
-from fleet.scenario import load_scenario
-from fleet.session import free_tcp_port, make_config, open_session
+from fleet.transport import keys, wire
+from fleet.foundation.formation import shape_error
+from fleet.run.scenario import load_scenario
+from fleet.transport.session import free_tcp_port, make_config, open_session
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -160,7 +160,7 @@ class Watch:
 
 def _start_demo(stack: contextlib.ExitStack, extra: list[str] = DEMO_ARGS) -> dict:
     port = free_tcp_port()
-    proc = fp.Proc([fp.PY, "-m", "fleet.cli", "demo", "--port", str(port)] + extra, name="demo")
+    proc = fp.Proc([fp.PY, "-m", "fleet", "demo", "--port", str(port)] + extra, name="demo")
     info = dict(proc=proc, run=None)
 
     def cleanup() -> None:

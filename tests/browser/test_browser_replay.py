@@ -4,7 +4,7 @@ The module makes its own recording (`fleet sim scenarios/paper.toml --record`, 6
 serves it with `fleet replay` (a subprocess on a free 127.0.0.1 port, stopped by the fixture). The
 page is driven like a user: the time slider (its number box, and a click on its track), the
 "play / pause" button, the "speed" dropdown. What the page shows is checked against the recording
-read back independently with `fleet.recording.read_recording` (the `/vessel/<i>/truth` channel):
+read back independently with `fleet.run.recording.read_recording` (the `/vessel/<i>/truth` channel):
 
 - the readout (`t = ... s (step k of K), paused|playing xS`) and the slider's thumb, in the DOM;
 - the vessels' poses the page received: viser's websocket frames as the browser got them (a 16-byte
@@ -52,11 +52,11 @@ READOUT = re.compile(r"t = (\d+\.\d+) s \(step (\d+) of (\d+)\), (playing|paused
 
 
 class Recording:
-    """The recording as `fleet.recording.read_recording` reads it: the truth channel's steps, times
+    """The recording as `fleet.run.recording.read_recording` reads it: the truth channel's steps, times
     and poses (the independent expectation)."""
 
     def __init__(self, path: Path) -> None:
-        from fleet.recording import read_recording
+        from fleet.run.recording import read_recording
 
         rec = read_recording(path)
         assert rec.complete
@@ -238,7 +238,7 @@ def rate(samples: list[tuple[float, int]], rec: Recording) -> float:
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory) -> Recording:
     f = tmp_path_factory.mktemp("replay") / "paper.mcap"
-    args = [fp.PY, "-m", "fleet.cli", "sim", str(fp.PAPER), "--t-end", str(T_END), "--control-rate", str(RATE_HZ),
+    args = [fp.PY, "-m", "fleet", "sim", str(fp.PAPER), "--t-end", str(T_END), "--control-rate", str(RATE_HZ),
             "--record", str(f)]
     # a hang guard only (the run is seconds): start-up plus the simulated seconds at 0.1x real time
     r = subprocess.run(args, cwd=str(fp.ROOT), capture_output=True, text=True, check=False,
@@ -251,10 +251,10 @@ def recording(tmp_path_factory) -> Recording:
 
 @pytest.fixture(scope="module")
 def replay_url(recording):
-    from fleet.session import free_tcp_port
+    from fleet.transport.session import free_tcp_port
 
     port = free_tcp_port()
-    p = fp.Proc([fp.PY, "-m", "fleet.cli", "replay", str(recording.path), "--port", str(port)], name="replay")
+    p = fp.Proc([fp.PY, "-m", "fleet", "replay", str(recording.path), "--port", str(port)], name="replay")
     try:
         line = p.wait_line("fleet replay:", timeout=fp.START_S)
         url = line.rsplit(" at ", 1)[1].strip()

@@ -37,7 +37,7 @@ def test_page_loads_and_gui_is_ready(fake_setup, open_page):
 
 def test_screenshot_shows_the_vessels(fake_setup, open_page, tmp_path):
     ep, run, _, url = fake_setup
-    from fleet.session import free_tcp_port
+    from fleet.transport.session import free_tcp_port
 
     # the same viewer on a run without any fleet: grid, background, no vessels
     empty, empty_url = fp.start_viewer(ep, f"{run}-empty", free_tcp_port(), extra=["--reference", "slots"])

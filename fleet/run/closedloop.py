@@ -1,0 +1,70 @@
+"""The compiled pieces of one closed-loop sample that the engine and the nodes share.
+
+`fleet.run.engine` runs them for the whole fleet in one loop; the plant node (measure, divergence) and
+the agent node (reference) run the same compiled functions, so the processes and the engine agree
+bit for bit. The nodes import them from here, not from the engine (an application-level module
+above them); `fleet.run.engine` re-exports them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from fleet.foundation.reference import reference_eval
+
+#: |eta - eta^d| or |nu| above this counts as divergence (m, rad, m/s)
+DIVERGENCE_LIMIT = 1e4
+
+
+@njit(cache=True, inline="always")
+def measure(x: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """What the sensors read: x (N x 12) + noise (N x 12)."""
+    return x + noise
+
+
+@njit(cache=True)
+def reference_all(traj: np.ndarray, offsets: np.ndarray, t: float) -> np.ndarray:
+    """(N x 3 x 6) per-vessel reference: the shared trajectory shifted by each vessel's offset h_i."""
+    n = offsets.shape[0]
+    r = reference_eval(traj, t)
+    out = np.empty((n, 3, 6))
+    for i in range(n):
+        out[i] = r
+        out[i, 0] = r[0] + offsets[i]
+    return out
+
+
+@njit(cache=True)
+def check_divergence(x: np.ndarray, tau: np.ndarray, ref: np.ndarray, limit: float) -> bool:
+    """A NaN/inf anywhere, or |eta_i - eta_i^d| or |nu_i| above limit."""
+    for i in range(x.shape[0]):
+        de = 0.0
+        dv = 0.0
+        for k in range(6):
+            if not (np.isfinite(x[i, k]) and np.isfinite(x[i, 6 + k]) and np.isfinite(tau[i, k])):
+                return True
+            de += (x[i, k] - ref[i, 0, k]) ** 2
+            dv += x[i, 6 + k] ** 2
+        if de > limit * limit or dv > limit * limit:
+            return True
+    return False
+
+
+class InputDelay:
+    """The control loop's own delay (``RunSpec.input_delay``, d control samples): the tau computed at
+    sample k acts on the plant over [t_{k+d}, t_{k+d+1}); before sample d nothing acts (zero thrust).
+    d = 0 returns every tau unchanged. The engine's compiled loop does the same with its own ring
+    (`fleet.run.engine._run_loop`), and the plant node uses this class: lockstep equals the engine."""
+
+    def __init__(self, *, n: int, samples: int) -> None:
+        self.samples = int(samples)
+        self._ring = np.zeros((self.samples + 1, n, 6)) if self.samples > 0 else None
+
+    def push(self, *, k: int, tau: np.ndarray) -> np.ndarray:
+        """tau (N x 6, N) computed at sample k -> the tau acting at sample k (a new array if d > 0)."""
+        if self._ring is None:
+            return tau
+        ring = self._ring.shape[0]
+        self._ring[k % ring] = tau
+        return self._ring[(k + 1) % ring].copy() if k + 1 >= ring else np.zeros_like(tau)

@@ -1,7 +1,0 @@
-"""`python -m fleet.sweep` = `fleet sweep`."""
-
-import sys
-
-from fleet.sweep import main
-
-sys.exit(main())
