@@ -147,7 +147,7 @@ def test_resume_runs_only_the_missing_tasks(local_sweep, tmp_path):
     ran: list[str] = []
 
     def counting(task):
-        ran.append(task["id"])
+        ran.append(task.id)
         return sweep.run_task(task)
 
     cfg = sweep.config_from_args(sweep.parser().parse_args(sweep_argv(out)))
@@ -244,7 +244,7 @@ def test_a_diverging_cell_is_recorded_as_diverged(tmp_path):
 
 def dies_on_50ms_20pct(task: dict) -> dict:
     """A task function whose process dies (no exception, no row) on one cell."""
-    if task["cell"] == {"delay": "50ms", "loss": "20%"}:
+    if task.cell == {"delay": "50ms", "loss": "20%"}:
         os._exit(7)
     return sweep.run_task(task)
 
@@ -382,6 +382,29 @@ def _with_t_end(argv: list[str], t_end: str) -> list[str]:
     return argv
 
 
+def _task(tid: str) -> sweep.Task:
+    return sweep.Task(id=tid, scenario_text="", scenario_source="", cell_items=(), netem="", controller="BLC",
+                      seed=1, case="nominal")
+
+
+def test_a_task_is_frozen_and_checks_its_engine(tmp_path):
+    """Tasks are values: no field can be changed after the sweep built them, and a bad engine is named."""
+    import dataclasses
+    import pickle
+
+    cfg = sweep.config_from_args(sweep.parser().parse_args(sweep_argv(tmp_path / "never-run")))
+    tasks, _ = sweep.build_tasks(cfg)
+    t = tasks[0]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        t.seed = 3
+    t.cell["delay"] = "999ms"  # a copy
+    assert t.cell["delay"] != "999ms" and t.cell == dict(t.cell_items)
+    assert pickle.loads(pickle.dumps(t)) == t  # crosses to worker processes as it is
+    assert len({x.id for x in tasks}) == len(tasks)
+    with pytest.raises(sweep.SweepError, match="--engine"):
+        dataclasses.replace(t, engine="fast")
+
+
 @pytest.mark.parametrize("how", ["raises", "returns_a_crash_row"])
 def test_a_ctrl_c_turned_into_another_error_still_interrupts(how):
     """A SIGINT that lands where compiled code turns it into another error (a proof run: numba's
@@ -393,8 +416,8 @@ def test_a_ctrl_c_turned_into_another_error_still_interrupts(how):
     emitted = []
 
     def fn(task):
-        if task["id"] != "b":
-            return {"task": task["id"], "status": "ok"}
+        if task.id != "b":
+            return {"task": task.id, "status": "ok"}
         hit = False
         try:
             os.kill(os.getpid(), signal.SIGINT)
@@ -405,10 +428,10 @@ def test_a_ctrl_c_turned_into_another_error_still_interrupts(how):
         assert hit
         if how == "raises":
             raise AttributeError("'numpy.random._pcg64.PCG64' object has no attribute 'ctypes'")
-        return {"task": task["id"], "status": "crashed"}
+        return {"task": task.id, "status": "crashed"}
 
     before = signal.getsignal(signal.SIGINT)  # (not always Python's default: pytest plugins may set their own)
     with pytest.raises(KeyboardInterrupt):
-        sweep._run_serial([{"id": "a"}, {"id": "b"}, {"id": "c"}], fn, lambda t, row: emitted.append(row["task"]))
+        sweep._run_serial([_task(i) for i in "abc"], fn, lambda t, row: emitted.append(row["task"]))
     assert emitted == ["a"]
     assert signal.getsignal(signal.SIGINT) is before, "the sweep's SIGINT handler was not put back"

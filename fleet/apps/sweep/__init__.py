@@ -118,8 +118,10 @@ from fleet.apps.sweep.store import (  # noqa: F401
     read_rows,
 )
 from fleet.apps.sweep.tasks import (  # noqa: F401
+    ENGINES,
     LINK_KEYS,
     STATUSES,
+    Task,
     _is_interrupt,
     fleet_spec,
     lockstep_argv,
@@ -178,7 +180,7 @@ def _identity(cfg: SweepConfig, text: str, base_seed: int) -> dict:
     }
 
 
-def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
+def build_tasks(cfg: SweepConfig) -> tuple[list[Task], dict]:
     """Validate the options and make every task (raises SweepError / ScenarioError with the option named)."""
     from fleet.run.scenario import CONTROLLERS, configure, load_scenario
     from netem.spec import SpecError
@@ -225,16 +227,14 @@ def build_tasks(cfg: SweepConfig) -> tuple[list[dict], dict]:
         for c in cfg.controllers:
             for s in range(cfg.seeds):
                 seed = base_seed + s
-                tasks.append({
-                    "id": task_id(cell=cell, controller=c, seed=seed), "scenario_text": text,
-                    "scenario_source": str(path.resolve()), "cell": dict(cell), "netem": words,
-                    "stale": cell.get("stale"), "spacing": cell.get("spacing"), "input_delay": cell.get("input_delay"),
-                    "controller": c, "seed": seed, "case": cfg.case,
-                    "reference": cfg.reference, "t_end": cfg.t_end, "control_rate": cfg.control_rate,
-                    "engine": cfg.engine, "timeout": cfg.timeout,
-                    "record": str(recording_path(out=cfg.out, task=task_id(cell=cell, controller=c, seed=seed)))
-                    if cfg.record else None,
-                })
+                tid = task_id(cell=cell, controller=c, seed=seed)
+                tasks.append(Task(
+                    id=tid, scenario_text=text, scenario_source=str(path.resolve()), cell_items=tuple(cell.items()),
+                    netem=words, stale=cell.get("stale"), spacing=cell.get("spacing"),
+                    input_delay=cell.get("input_delay"), controller=c, seed=seed, case=cfg.case,
+                    reference=cfg.reference, t_end=cfg.t_end, control_rate=cfg.control_rate, engine=cfg.engine,
+                    timeout=cfg.timeout, record=str(recording_path(out=cfg.out, task=tid)) if cfg.record else None,
+                ))
     ident = _identity(cfg, text, base_seed)
     ident["scenario"] = str(path)
     ident["scenario_name"] = sc.file.name
@@ -278,14 +278,14 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
     store = ResultStore(out, [a.name for a in cfg.axes])
     latest = store.latest()
     done_ids = {k for k, r in latest.items() if not (cfg.retry_crashed and r.get("status") == "crashed")}
-    todo = [t for t in tasks if t["id"] not in done_ids]
+    todo = [t for t in tasks if t.id not in done_ids]
     skipped = len(tasks) - len(todo)
     if skipped:
         log(f"fleet sweep: resuming: {skipped} of {len(tasks)} tasks already in {out / RESULTS_JSONL}")
     counts = {s: 0 for s in STATUSES}
     for t in tasks:
-        r = latest.get(t["id"])
-        if r is not None and t["id"] in done_ids:
+        r = latest.get(t.id)
+        if r is not None and t.id in done_ids:
             counts[r["status"]] = counts.get(r["status"], 0) + 1
     bar = None
     if cfg.progress:
@@ -296,7 +296,7 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
         bar.set_postfix(counts, refresh=False)
     ran = 0
 
-    def emit(task: dict, row: dict) -> None:
+    def emit(task: Task, row: dict) -> None:
         nonlocal ran
         store.append(row)
         ran += 1
@@ -322,7 +322,7 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
             bar.close()
         store.close()
     latest = {r["task"]: r for r in read_rows(out)}  # what is on disk, rows of earlier runs included
-    cur = [latest[t["id"]] for t in tasks if t["id"] in latest]
+    cur = [latest[t.id] for t in tasks if t.id in latest]
     counts = {s: sum(1 for r in cur if r["status"] == s) for s in STATUSES}
     counts["tasks"] = len(tasks)
     counts["missing"] = len(tasks) - len(cur)

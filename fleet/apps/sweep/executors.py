@@ -6,15 +6,15 @@ import hashlib
 import time
 from collections.abc import Callable
 
-from fleet.apps.sweep.tasks import _base_row, _error_text, _finish_row, _is_interrupt
+from fleet.apps.sweep.tasks import Task, _base_row, _error_text, _finish_row, _is_interrupt
 
-TaskFn = Callable[[dict], dict]
+TaskFn = Callable[[Task], dict]  # a task -> its results row
 
 
-def _crash_row(task: dict, error: str) -> dict:
+def _crash_row(task: Task, error: str) -> dict:
     row = _base_row(task)
     row["error"] = error
-    return _finish_row(row, None, None, time.perf_counter(), task["engine"])
+    return _finish_row(row, None, None, time.perf_counter(), task.engine)
 
 
 class _SigintGuard:
@@ -57,7 +57,7 @@ class _SigintGuard:
         return False
 
 
-def _run_serial(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None]) -> None:
+def _run_serial(tasks: list[Task], fn: TaskFn, emit: Callable[[Task, dict], None]) -> None:
     with _SigintGuard(defer=False) as sig:
         for t in tasks:
             try:
@@ -78,14 +78,14 @@ def _pool(workers: int):
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
 
 
-def _run_pool(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None], jobs: int) -> None:
+def _run_pool(tasks: list[Task], fn: TaskFn, emit: Callable[[Task, dict], None], jobs: int) -> None:
     """Local worker processes, at most 2 x jobs tasks in flight; survives a worker's death."""
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
     queue = list(reversed(tasks))
     window = 2 * jobs
-    suspects: list[dict] = []
+    suspects: list[Task] = []
     ex = _pool(jobs)
     inflight: dict = {}
     sig = _SigintGuard(defer=False).__enter__()
@@ -122,7 +122,7 @@ def _run_pool(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None],
         ex.shutdown(wait=False, cancel_futures=True)
 
 
-def _run_isolated(tasks: list[dict], fn: TaskFn):
+def _run_isolated(tasks: list[Task], fn: TaskFn):
     """Run tasks one after another in a single worker process (a fresh one after each death)."""
     from concurrent.futures.process import BrokenProcessPool
 
@@ -142,7 +142,7 @@ def _run_isolated(tasks: list[dict], fn: TaskFn):
         ex.shutdown(wait=True)
 
 
-def _run_dask(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None], address: str) -> None:
+def _run_dask(tasks: list[Task], fn: TaskFn, emit: Callable[[Task, dict], None], address: str) -> None:
     """Tasks on a Dask distributed scheduler; this process receives the rows and writes them."""
     from distributed import Client, as_completed
 
@@ -150,7 +150,7 @@ def _run_dask(tasks: list[dict], fn: TaskFn, emit: Callable[[dict, dict], None],
     try:
         futs = {}
         for t in tasks:
-            key = "fleet-sweep-" + hashlib.sha1(f"{t['id']}|{time.time_ns()}".encode()).hexdigest()[:16]
+            key = "fleet-sweep-" + hashlib.sha1(f"{t.id}|{time.time_ns()}".encode()).hexdigest()[:16]
             futs[client.submit(fn, t, key=key, pure=False)] = t
         for f in as_completed(list(futs), loop=client.loop):
             t = futs[f]

@@ -9,6 +9,7 @@ import os
 import sys
 import time
 import traceback
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,62 @@ from fleet.apps.sweep.grid import SweepError, cell_words
 
 STATUSES = ("ok", "diverged", "crashed")
 LINK_KEYS = ("sent", "delivered", "dropped")
+ENGINES = ("inprocess", "lockstep")
 
+
+@dataclass(frozen=True, kw_only=True)
+class Task:
+    """One task of a sweep: a cell x controller x seed, everything its run needs (a pure function of
+    these fields; picklable, so it crosses to worker processes and Dask workers as it is).
+
+    The cell's own values (`cell`: axis name -> the value's text as given on --grid) are kept as
+    given; `netem`, `stale`, `spacing` and `input_delay` are what the run takes from them."""
+
+    id: str
+    """the task id (`grid.task_id`): the cell, the controller and the seed; a results row's ``task``"""
+    scenario_text: str
+    """the scenario file's text when the sweep was built (a task does not read the file again)"""
+    scenario_source: str
+    """the scenario file's resolved path (error messages, recordings, lockstep runs)"""
+    cell_items: tuple[tuple[str, str], ...]
+    """the cell, axis name -> value text, in --grid order (`cell` gives it as a dict)"""
+    netem: str
+    """the run's --netem text ("": the scenario's own [netem] table)"""
+    controller: str
+    """the controller: BLC, LC or LSMC"""
+    seed: int
+    """the run's seed"""
+    case: str
+    """the scenario case (--case)"""
+    engine: str = "inprocess"
+    """"inprocess" (`fleet.run.engine.simulate`) or "lockstep" (`fleet run --mode lockstep`)"""
+    stale: str | None = None
+    """the stale policy of the cell's stale axis (None: the scenario's)"""
+    spacing: str | None = None
+    """the formation's scale factor of the spacing axis (None: as the scenario has it)"""
+    input_delay: str | None = None
+    """the input delay of the input_delay axis, in control samples (None: the scenario's)"""
+    reference: str | None = None
+    """--reference (None: the scenario's)"""
+    t_end: float | None = None
+    """simulated seconds (None: the scenario's)"""
+    control_rate: float | None = None
+    """control rate, Hz (None: the scenario's)"""
+    timeout: float | None = None
+    """lockstep: wall seconds before the run is stopped (None: 600)"""
+    record: str | None = None
+    """the recording this task writes (None: none)"""
+
+    def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise SweepError(f"--engine: inprocess or lockstep, got {self.engine!r}")
+        if not isinstance(self.cell_items, tuple):
+            object.__setattr__(self, "cell_items", tuple(self.cell_items))
+
+    @property
+    def cell(self) -> dict[str, str]:
+        """The cell, axis name -> value text (a new dict each time: the task stays as it is)."""
+        return dict(self.cell_items)
 
 
 
@@ -49,10 +105,10 @@ def task_netem(sc, cell: dict[str, str], base: str = "") -> str:
     return f"*: {words}; {ov}" if ov else words
 
 
-def _base_row(task: dict) -> dict:
-    row: dict[str, Any] = {"task": task["id"], "controller": task["controller"], "seed": task["seed"]}
-    row.update(task["cell"])
-    row["netem"] = task["netem"]
+def _base_row(task: Task) -> dict:
+    row: dict[str, Any] = {"task": task.id, "controller": task.controller, "seed": task.seed}
+    row.update(task.cell_items)
+    row["netem"] = task.netem
     row["status"] = "crashed"
     row["error"] = ""
     return row
@@ -95,19 +151,19 @@ def scale_spacing(sc, *, factor: float):
     return replace(sc.with_delta(delta), eta0=eta0)
 
 
-def _load_run(task: dict):
+def _load_run(task: Task):
     from fleet.run.scenario import configure, parse_scenario
 
-    sc = parse_scenario(task["scenario_text"], source=task["scenario_source"])
-    if task.get("spacing") is not None:
-        sc = scale_spacing(sc, factor=float(task["spacing"]))
-    delay = task.get("input_delay")
-    return configure(sc, controller=task["controller"], case=task["case"], reference=task["reference"],
-                     t_end=task["t_end"], control_hz=task["control_rate"], seed=task["seed"],
+    sc = parse_scenario(task.scenario_text, source=task.scenario_source)
+    if task.spacing is not None:
+        sc = scale_spacing(sc, factor=float(task.spacing))
+    delay = task.input_delay
+    return configure(sc, controller=task.controller, case=task.case, reference=task.reference,
+                     t_end=task.t_end, control_hz=task.control_rate, seed=task.seed,
                      input_delay=None if delay is None else int(delay))
 
 
-def run_inprocess(task: dict) -> dict:
+def run_inprocess(task: Task) -> dict:
     """One task in this process: `fleet sim` semantics (same link model, same stale policy)."""
     t0 = time.perf_counter()
     row = _base_row(task)
@@ -117,12 +173,12 @@ def run_inprocess(task: dict) -> dict:
         from fleet.run.runspec import engine_links, engine_stale
 
         run = _load_run(task)
-        spec = fleet_spec(run, task["netem"])
+        spec = fleet_spec(run, task.netem)
         links = engine_links(run, spec)  # with the scenario's link faults, as `fleet sim`
-        stale = engine_stale(run, links, policy=task.get("stale"))  # the sweep's stale axis, if any
+        stale = engine_stale(run, links, policy=task.stale)  # the sweep's stale axis, if any
         res = simulate(run, links=links, stale=stale, record_theta=False)
         m = metrics_of(res, run)
-        if task.get("record"):
+        if task.record:
             _record_task(task, res, run)
         row["status"] = "diverged" if m["diverged"] else "ok"
         row["error"] = res.reason
@@ -134,16 +190,16 @@ def run_inprocess(task: dict) -> dict:
         return _finish_row(row, None, None, t0, "inprocess")
 
 
-def _record_task(task: dict, res, run) -> None:
+def _record_task(task: Task, res, run) -> None:
     """`--record`: the task's engine run as a recording (its options, spacing included, in the file)."""
     from fleet.run.recording import options_of, record_sim, run_meta
 
-    opts = {**options_of(run, netem=task["netem"], mode="engine"), "spacing": task.get("spacing"),
-            "stale": task.get("stale")}
-    meta = run_meta(source="sim", scenario_path=task["scenario_source"], scenario_text=task["scenario_text"],
-                    options=opts, argv=["fleet", "sweep", "task", task["id"]])
-    Path(task["record"]).parent.mkdir(parents=True, exist_ok=True)
-    record_sim(task["record"], res=res, run=run, meta=meta)
+    opts = {**options_of(run, netem=task.netem, mode="engine"), "spacing": task.spacing,
+            "stale": task.stale}
+    meta = run_meta(source="sim", scenario_path=task.scenario_source, scenario_text=task.scenario_text,
+                    options=opts, argv=["fleet", "sweep", "task", task.id])
+    Path(task.record).parent.mkdir(parents=True, exist_ok=True)
+    record_sim(task.record, res=res, run=run, meta=meta)
 
 
 def _is_interrupt(exc: BaseException) -> bool:
@@ -165,11 +221,11 @@ def _error_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}{where}"
 
 
-def _scenario_file_for(task: dict) -> tuple[str, str | None]:
+def _scenario_file_for(task: Task) -> tuple[str, str | None]:
     """A path to the task's scenario text: its own file if it still holds that text, else a temp copy."""
-    p = Path(task["scenario_source"])
+    p = Path(task.scenario_source)
     try:
-        if p.read_text() == task["scenario_text"]:
+        if p.read_text() == task.scenario_text:
             return str(p), None
     except OSError:
         pass
@@ -177,24 +233,25 @@ def _scenario_file_for(task: dict) -> tuple[str, str | None]:
 
     fd, tmp = tempfile.mkstemp(prefix="fleet-sweep-", suffix=".toml")
     with os.fdopen(fd, "w") as f:
-        f.write(task["scenario_text"])
+        f.write(task.scenario_text)
     return tmp, tmp
 
 
-def lockstep_argv(task: dict, scenario_path: str, run_id: str) -> list[str]:
+def lockstep_argv(task: Task, scenario_path: str, run_id: str) -> list[str]:
     """The `fleet run` command line of a task."""
     argv = [sys.executable, "-m", "fleet", "run", scenario_path, "--mode", "lockstep", "--json",
-            "--run", run_id, "--controller", task["controller"], "--case", task["case"], "--seed", str(task["seed"])]
+            "--run", run_id, "--controller", task.controller, "--case", task.case, "--seed", str(task.seed)]
     for flag, key in (("--reference", "reference"), ("--t-end", "t_end"), ("--control-rate", "control_rate")):
-        if task.get(key) is not None:
-            argv += [flag, repr(task[key]) if isinstance(task[key], float) else str(task[key])]
-    if task["netem"]:
-        argv += ["--netem", task["netem"]]
-    if task.get("input_delay") is not None:
-        argv += ["--input-delay", str(task["input_delay"])]
-    if task.get("record"):
-        Path(task["record"]).parent.mkdir(parents=True, exist_ok=True)
-        argv += ["--record", task["record"]]
+        value = getattr(task, key)
+        if value is not None:
+            argv += [flag, repr(value) if isinstance(value, float) else str(value)]
+    if task.netem:
+        argv += ["--netem", task.netem]
+    if task.input_delay is not None:
+        argv += ["--input-delay", str(task.input_delay)]
+    if task.record:
+        Path(task.record).parent.mkdir(parents=True, exist_ok=True)
+        argv += ["--record", task.record]
     return argv
 
 
@@ -209,7 +266,7 @@ def _last_json(text: str) -> dict | None:
     return None
 
 
-def run_lockstep(task: dict) -> dict:
+def run_lockstep(task: Task) -> dict:
     """One task as real processes over Zenoh (`fleet run --mode lockstep --json`)."""
     import signal
     import subprocess
@@ -217,11 +274,11 @@ def run_lockstep(task: dict) -> dict:
 
     t0 = time.perf_counter()
     row = _base_row(task)
-    if task.get("stale") or task.get("spacing") is not None:
+    if task.stale or task.spacing is not None:
         row["error"] = "the stale and spacing axes are not available with --engine lockstep"
         return _finish_row(row, None, None, t0, "lockstep")
     path, tmp = _scenario_file_for(task)
-    timeout = task.get("timeout") or 600.0
+    timeout = task.timeout or 600.0
     err = ""
     try:
         for attempt in range(2):  # one retry: a startup race (a port taken between pick and bind)
@@ -258,6 +315,6 @@ def run_lockstep(task: dict) -> dict:
             os.unlink(tmp)
 
 
-def run_task(task: dict) -> dict:
+def run_task(task: Task) -> dict:
     """The result row of one task (never raises for a failing run: the row says crashed)."""
-    return run_lockstep(task) if task["engine"] == "lockstep" else run_inprocess(task)
+    return run_lockstep(task) if task.engine == "lockstep" else run_inprocess(task)
