@@ -11,6 +11,8 @@ resolved, and `importlib.import_module("x")` / `__import__("x")` with a constant
 (c) the foundation (fleet/foundation/) imports nothing of the project (fleet._numba_cache, which
     points numba's cache, aside);
 (d) plant/ imports nothing of agents/;
+(f) the applications' pure models (viewer/state.py, viewer/validate.py) import no zenoh, viser,
+    clock, socket or file-I/O module and none of the viewer's wiring or drawing;
 (e) no module imports one of a higher level, and the transport and the numerics import nothing of
     each other. A module's level is its folder (`level_of`): fleet/foundation, fleet/transport, the
     numerics (agents/, plant/, netem/ but their nodes and netem/control.py), fleet/run, the nodes
@@ -50,6 +52,14 @@ IO_MODULES = ("zenoh", "viser", "time", "socket", "io", "pathlib", "os", "shutil
 IO_PROJECT = ("fleet.transport", "fleet.run.recording", "fleet.nodes", "agents.node", "plant.node", "netem.node",
               *APPLICATIONS)
 FOUNDATION_MAY_IMPORT = ("fleet._numba_cache",)
+#: applications' pure models: the viewer's state and input validation (tested without a session)
+PURE_MODELS = ("viewer/state.py", "viewer/validate.py")
+#: ... which use no network, web server, clock, file or process (a lock is allowed: GUI threads)
+PURE_MODEL_FORBIDS = tuple(m for m in IO_MODULES if m != "threading")
+#: ... nor the project's sessions, node utilities, router, nodes or the viewer's wiring and drawing
+PURE_MODEL_FORBIDS_PROJECT = ("fleet.transport.session", "fleet.transport.nodeutil", "fleet.transport.router",
+                              "fleet.nodes", "fleet.apps", "viewer.app", "viewer.gui", "viewer.demo",
+                              "viewer.replay", "viewer.scene")
 
 
 def level_of(rel: str) -> str | None:
@@ -156,6 +166,8 @@ def violations_of(rel: str, imports: list[tuple[int, str]]) -> list[tuple[int, s
             out.append((line, mod, "(c) the foundation imports a project module"))
         if rel.startswith("plant/") and _under(mod, ("agents",)):
             out.append((line, mod, "(d) plant imports agents"))
+        if rel in PURE_MODELS and (_under(mod, PURE_MODEL_FORBIDS) or _under(mod, PURE_MODEL_FORBIDS_PROJECT)):
+            out.append((line, mod, "(f) a pure model imports a clock/network/I-O or wiring module"))
         target = _file_of(mod) if _project(mod) else None
         mine, theirs = level_of(rel), (level_of(target) if target else None)
         if mine in LEVELS and theirs in LEVELS and (
@@ -172,7 +184,7 @@ def _sources() -> list[str]:
 def test_the_named_modules_exist():
     """A renamed module must not switch a rule off silently."""
     files = set(_sources())
-    for rel in (*NODES, *NETEM_MODELS, *SHARED_NUMERICS):
+    for rel in (*NODES, *NETEM_MODELS, *SHARED_NUMERICS, *PURE_MODELS):
         assert rel in files, f"{rel} is named in tests/test_layering.py but does not exist"
     for mod in (*APPLICATIONS, *FOUNDATION_MAY_IMPORT, *IO_PROJECT):
         assert _is_module(mod), f"{mod} is named in tests/test_layering.py but does not exist"
@@ -247,6 +259,9 @@ def test_nodes_reach_no_application_module():
         ("fleet/run/engine.py", "def f():\n    from fleet.apps import sweep\n", "(e)"),
         ("agents/controllers.py", "from fleet.run.metrics import METRIC_KEYS\n", "(e)"),
         ("fleet/transport/keys.py", "import agents.vectors\n", "(e)"),
+        ("viewer/state.py", "def f():\n    import time\n", "(f)"),
+        ("viewer/state.py", "from viewer.scene import LinkHealth\n", "(f)"),
+        ("viewer/validate.py", "import zenoh\n", "(f)"),
         ("fleet/run/recording.py", "from fleet.nodes.record_node import Recorder\n", "(e)"),
         ("netem/node.py", "import importlib\nimportlib.import_module('fleet.apps.launcher')\n", "(a)"),
         ("agents/estimator.py", "def f():\n    import time\n", "(b)"),

@@ -62,15 +62,15 @@ def test_status_ok_silent_dead(node):
     assert [node.vessel_status(i) for i in range(1, 5)] == ["ok", "ok", "silent", "ok"]
     # liveliness: a token that disappears makes its agent dead
     for i in range(1, 5):
-        node._on_alive(keys.liveliness(run=RUN, role="agent", ident=i), True)
-    node._on_alive(keys.liveliness(run=RUN, role="agent", ident=2), False)
+        node.on_alive(keys.liveliness(run=RUN, role="agent", ident=i), True)
+    node.on_alive(keys.liveliness(run=RUN, role="agent", ident=2), False)
     assert node.vessel_status(2) == "dead"
     assert node.live_agents() == [1, 3, 4]
 
 
 def test_applied_by_counts_live_agents_only(node):
     for i in range(1, 5):
-        node._on_alive(keys.liveliness(run=RUN, role="agent", ident=i), True)
+        node.on_alive(keys.liveliness(run=RUN, role="agent", ident=i), True)
     feed_all(node, 1.0, version=0)
     node.formation_version = 3
     assert node.applied_by() == (0, 4)
@@ -78,7 +78,7 @@ def test_applied_by_counts_live_agents_only(node):
         node.on_message(keys.telemetry(run=RUN, vessel=i), tel(i, 1.1, 3))
     assert node.applied_by() == (3, 4)
     assert not node.all_applied(3)
-    node._on_alive(keys.liveliness(run=RUN, role="agent", ident=3), False)  # agent 3 died
+    node.on_alive(keys.liveliness(run=RUN, role="agent", ident=3), False)  # agent 3 died
     assert node.applied_by() == (3, 3)
     assert node.all_applied(3)
     assert "dead: 3" in node.formation_text()
@@ -152,3 +152,39 @@ def test_handlers_without_session_refuse(node):
     assert not node.on_link_apply("1->2", delay_ms=1).ok
     assert not node.on_command("pause").ok
     assert node.published == []
+
+
+# ---- the state model alone (viewer.state.FleetState: no session, no node) ----------------------
+
+
+def test_the_state_model_alone_builds_requests_and_takes_answers():
+    """`FleetState` without the node: requests get increasing versions above any version seen, a bad
+    value raises `InputError` naming it and changes nothing, answers and garbage arrive as bytes
+    (garbage dropped and counted, never applied)."""
+    from viewer.state import FleetState
+    from viewer.validate import InputError
+
+    clk = Clock()
+    st = FleetState(run=RUN, scenario=load_scenario(ROOT / "scenarios" / "paper.toml"), clock=clk,
+                    wall_clock=lambda: 1.7e9)
+    feed_all(st, 1.0, version=5)  # agents already run version 5 (another client's edit)
+    edit = st.edge_edit(1, 2, [3.0, 4.0, 0.0])
+    msg = st.formation_request(edit)
+    assert msg.version == 6 and dict(((i, j), d) for i, j, d in msg.edges)[(1, 2)][:3] == (3.0, 4.0, 0.0)
+    st.formation_sent(msg, edit, "test")
+    assert st.formation_version == 6 and np.array_equal(st.delta[1, 0, :3], [-3.0, -4.0, 0.0])
+    assert st.formation_request(st.preset_edit("line", 5.0)).version == 7
+    before = st.delta.copy()
+    with pytest.raises(InputError, match="noise sigma"):
+        st.command_request("set_noise", sigma=1e9)
+    with pytest.raises(InputError):
+        st.edge_edit(1, 3, [1.0, 0.0, 0.0])  # no edge: the paper's graph is the line 1-2-3-4
+    assert np.array_equal(st.delta, before)
+    cfg = st.netem_request("1->2", delay_ms=50.0, loss_pct=10.0)
+    st.netem_sent_as(cfg)
+    st.on_message(keys.netem_ack(run=RUN), wire.encode(wire.NetemAck(version=cfg.version, ok=True, error="")))
+    assert st.status["links"].startswith(f"netem applied #{cfg.version}")
+    st.on_message(keys.formation(run=RUN), b"\x00garbage")
+    st.on_message(keys.plant_state(run=RUN, vessel=1), b"\xff\xfe")
+    assert st.dropped()["formation"] == 1 and st.dropped()["state"] == 1
+    assert st.formation_version == 6

@@ -1,7 +1,9 @@
 """The live web viewer (viser): 3D fleet, live Delta_ij and link editing, plant commands, plots.
 
-- ``viewer.app``: ``fleet viewer`` and :class:`viewer.app.ViewerNode` (state, zenoh wiring, the
-  handlers the GUI calls; drivable without a browser).
+- ``viewer.state``: :class:`viewer.state.FleetState`, the pure state model (what the viewer knows of
+  the fleet, fed with wire payloads; the requests it builds from GUI input). No zenoh, viser or clock.
+- ``viewer.app``: ``fleet viewer`` and :class:`viewer.app.ViewerNode` (the wiring around the state:
+  zenoh, the handlers the GUI calls, the loop; drivable without a browser).
 - ``viewer.demo``: ``fleet demo`` (a realtime ``fleet run`` child plus the viewer in-process).
 - ``viewer.scene``: the viser scene (hulls, labels, body axes, trails, reference, slots, links).
 - ``viewer.gui``: the viser GUI (Formation, Links, Plant, Run info, Plots, View).

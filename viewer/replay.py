@@ -127,7 +127,7 @@ class ReplayApp:
 
     def frame_at(self, t: float):
         """The scene frame at sim time t (s): the recorded poses of the step at or before t."""
-        from viewer.scene import LinkHealth, SceneFrame
+        from viewer.state import LinkHealth, SceneFrame
 
         k = self.index_at(t)
         tk = float(self.rr.t[k])

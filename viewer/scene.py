@@ -27,12 +27,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
 
 from fleet.transport import keys
+from viewer.state import LinkHealth, SceneFrame, VesselStatus  # (defined with the state model)
 
 __all__ = [
     "VesselStatus",
@@ -61,7 +61,6 @@ PALETTE = (
 FIN_COLOUR = (70, 74, 84)
 HULL_MATERIAL = "toon5"
 
-VesselStatus = str  # "ok" | "silent" | "dead" | "unknown"
 
 
 def vessel_colour(vessel: int) -> tuple[int, int, int]:
@@ -197,40 +196,6 @@ def _dashes(p0: np.ndarray, p1: np.ndarray, dash: float = 0.6, gap: float = 0.5)
     starts = np.arange(0.0, length, dash + gap)
     ends = np.minimum(starts + dash, length)
     return np.stack([p0 + starts[:, None] * u, p0 + ends[:, None] * u], axis=1)
-
-
-# ------------------------------------------------------------------------------ frame data
-
-
-@dataclass
-class LinkHealth:
-    """Health of one directed link for drawing (from the netem statistics)."""
-
-    delivered_ratio: float | None = None
-    delay_ms: float | None = None
-    cut: bool = False
-    p_deliver: float | None = None
-    """acoustic links: the delivery probability at the current TRUE range (colours the edge)"""
-    snr_db: float | None = None
-    """acoustic links: the SNR (dB) at the current range"""
-
-
-@dataclass
-class SceneFrame:
-    """What one frame shows. ``eta`` (N x 6) has NaN rows for vessels never heard of."""
-
-    t: float
-    eta: np.ndarray
-    status: Sequence[VesselStatus]
-    offsets: np.ndarray
-    reference_mode: str = "slots"
-    ref: np.ndarray | None = None
-    """eta^d(t) (6,) if the trajectory is known (scenario given), else None."""
-    links: dict[tuple[int, int], LinkHealth] = field(default_factory=dict)
-    """Directed links (i, j), 1-based."""
-    labels: Sequence[str] | None = None
-    ranges: Sequence[float | None] | None = None
-    """per vessel (0-based): its acoustic communication range (m), None if it has no acoustic link"""
 
 
 # ------------------------------------------------------------------------------ the scene
