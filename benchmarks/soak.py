@@ -181,7 +181,7 @@ def main() -> int:
     rep = fig["report"]
     print(f"  launcher exit {fig['rc']}; restarts {rep.get('restarts')}; departures {rep.get('departures')}; "
           f"dead at the end {rep.get('dead_agents')}; diverged {rep.get('diverged')}; "
-          f"dropped messages {rep.get('dropped_messages')}")
+          f"dropped messages {rep.get('dropped_messages')}; poses netem shed behind real time {rep.get('netem_shed')}")
     print(f"  crashes other than the restart: {len(fig['crashes'])} {fig['crashes'] or ''}")
     by_role: dict[str, list[tuple[float, float]]] = {}
     for role, half, end in fig["growth"].values():

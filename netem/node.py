@@ -43,6 +43,14 @@ def spec_text(spec) -> str:
     return "; ".join(parts)
 
 
+#: realtime: the most poses (and plant states) one pass of the loop takes; a backlog past it (the
+#: node fell behind: more poses arrive than it can carry) is shed oldest first and counted
+#: (`wire.LinkStatsMsg.shed_messages`), as tc's queue ``limit`` (default 1000 packets) drops, so the
+#: node's memory stays bounded under overload instead of growing with the backlog. Lockstep never
+#: sheds (its barrier bounds the backlog to one step's messages).
+INGRESS_LIMIT = 1000
+
+
 class NetemNode:
     def __init__(self, session, run, opts: NodeOptions, stop: StopFlag, spec) -> None:
         """``run``: the `RunSpec`; ``opts``: the node's options; ``spec``: the fleet's link model."""
@@ -191,7 +199,7 @@ class NetemNode:
 
     def _drain_states(self, *, lockstep: bool) -> None:
         """True positions from the plant's states: by step (lockstep) or the newest (realtime)."""
-        for _, payload in self.state_in.drain():
+        for _, payload in self.state_in.drain(limit=None if lockstep else INGRESS_LIMIT):
             st = self.state_dec.decode(payload)
             if st is None or not 1 <= st.vessel <= self.n:
                 continue
@@ -220,7 +228,8 @@ class NetemNode:
         links = {name: wire.LinkStat(**st) for name, st in self.bus.stats().items()}
         self.stats_pub.put(wire.encode(wire.LinkStatsMsg(
             step=self.k, t=max(0.0, self.t), links=links, spec=spec_text(self.bus.spec),
-            dropped_messages=self.tx_dec.dropped + self.cfg_dec.dropped + self.state_dec.dropped)))
+            dropped_messages=self.tx_dec.dropped + self.cfg_dec.dropped + self.state_dec.dropped,
+            shed_messages=self.tx_in.shed)))
 
     def start(self) -> bool:
         ok = wait_matching(self.rx_pubs, timeout=self.opts.start_timeout, stop=self.stop)
@@ -321,7 +330,10 @@ class NetemNode:
             now = time.monotonic() - t0
             timeout = 0.01 if nxt is None else min(0.01, max(0.0, nxt - now))
             item = self.tx_in.get(timeout=timeout)
-            items = ([item] if item is not None else []) + self.tx_in.drain()
+            items = ([item] if item is not None else []) + self.tx_in.drain(limit=INGRESS_LIMIT)
+            if len(items) > INGRESS_LIMIT:  # (the one taken before the drain)
+                self.tx_in.shed += 1
+                del items[0]
             now = time.monotonic() - t0
             self.t = now
             if self.state_sub is not None:
@@ -360,6 +372,9 @@ def main(argv: list[str] | None = None) -> int:
         node = NetemNode(s, run, NodeOptions.from_args(args), stop, spec)
         node.start()
         rc = node.run_lockstep() if node.mode == "lockstep" else node.run_realtime()
+        if node.tx_in.shed:
+            print(f"fleet netem: behind real time: {node.tx_in.shed} pose(s) shed unread (backlog past "
+                  f"{INGRESS_LIMIT}, oldest first)", file=sys.stderr, flush=True)
         if node.repeats or node.late_members:
             print(f"fleet netem: {node.repeats} bundle(s) sent again for repeated poses, {node.late_members} "
                   "empty bundle(s) for poses of steps closed without their agent", file=sys.stderr, flush=True)

@@ -102,6 +102,7 @@ def test_realtime_runs_and_reports_timing(paper_rt):
     for k in ("period_jitter_p99_ms", "state_to_tau_p50_ms"):
         assert isinstance(rep.get(k), float) and rep[k] >= 0.0, (k, rep.get(k))
     assert isinstance(rep.get("missed_deadlines"), int)
+    assert isinstance(rep.get("netem_shed"), int) and rep["netem_shed"] >= 0  # poses shed behind real time
     if rep["diverged"]:
         skip_if_starved(paper_rt)
     assert not rep["diverged"], rep

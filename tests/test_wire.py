@@ -533,3 +533,20 @@ def test_run_info_round_trips_the_run(tmp_path):
     assert back.scenario.file == run.scenario.file  # [stale] policy replaced alike
     np.testing.assert_array_equal(back.gains, run.gains)
     np.testing.assert_array_equal(back.offsets, run.offsets)
+
+
+def test_fifo_inbox_sheds_its_oldest_backlog_past_a_limit():
+    """`FifoInbox.drain(limit=L)`: the newest L payloads in arrival order, the rest counted in ``shed``
+    (the realtime netem node's bound on its backlog); without a limit nothing is shed."""
+    box = wire.FifoInbox()
+    for i in range(1500):
+        box.put("k", i.to_bytes(2, "big"))
+    got = box.drain(limit=1000)
+    assert [int.from_bytes(p, "big") for _, p in got] == list(range(500, 1500))
+    assert box.shed == 500 and box.pending() == 0
+    for i in range(10):
+        box.put("k", bytes([i]))
+    assert len(box.drain(limit=1000)) == 10 and box.shed == 500
+    for i in range(2000):
+        box.put("k", b"x")
+    assert len(box.drain()) == 2000 and box.shed == 500

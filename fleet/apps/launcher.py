@@ -606,6 +606,7 @@ def _report(run, result: Path, mon: Monitor, children: list[Child], mode: str) -
     if mode == "realtime":
         jit = [tm.period_jitter_ms for tm in mon.telemetry.values() if tm.period_jitter_ms is not None]
         lat = [tm.state_to_tau_ms for tm in mon.telemetry.values() if tm.state_to_tau_ms is not None]
+        m["netem_shed"] = int(mon.last_stats.shed_messages) if mon.last_stats is not None else 0
         m["period_jitter_p99_ms"] = float(max(jit)) if jit else None
         m["state_to_tau_p50_ms"] = float(np.median(lat)) if lat else None
         samples = sum(tm.samples for tm in mon.telemetry.values())

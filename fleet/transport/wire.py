@@ -263,6 +263,9 @@ class LinkStatsMsg(Msg, frozen=True, kw_only=True):
     """the fleet's current netem spec as clauses ("*: delay 10ms; 2->3: cut")"""
     dropped_messages: NonNegInt = 0
     """malformed messages the netem node dropped (poses and configs)"""
+    shed_messages: NonNegInt = 0
+    """realtime: poses the netem node shed unread because it fell behind (its ingress backlog past
+    ``netem.node.INGRESS_LIMIT``, oldest first): the emulator was overloaded, 0 when it kept up"""
 
 
 COMMAND_NAMES = ("pause", "resume", "reset", "set_disturbance", "set_noise", "stop")
@@ -572,11 +575,12 @@ class FifoInbox:
     consumer must keep up (in lockstep the barrier bounds it).
     """
 
-    __slots__ = ("_q", "received")
+    __slots__ = ("_q", "received", "shed")
 
     def __init__(self) -> None:
         self._q: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         self.received = 0
+        self.shed = 0  # payloads `drain(limit=...)` dropped, oldest first
 
     def __call__(self, sample: Any) -> None:
         self._q.put(_key_and_bytes(sample))
@@ -602,15 +606,21 @@ class FifoInbox:
         """How many payloads wait (approximate while callbacks put)."""
         return self._q.qsize()
 
-    def drain(self) -> list[tuple[str, bytes]]:
-        """Everything pending now, without blocking."""
+    def drain(self, *, limit: int | None = None) -> list[tuple[str, bytes]]:
+        """Everything pending now, without blocking, oldest first. ``limit``: keep only the newest
+        ``limit`` of them and count the others in ``shed`` (a consumer that fell behind sheds its
+        oldest backlog, as a full router queue drops, instead of growing without bound)."""
         out = []
         get = self._q.get_nowait
         try:
             while True:
                 out.append(get())
         except queue.Empty:
-            return out
+            pass
+        if limit is not None and len(out) > limit:
+            self.shed += len(out) - limit
+            del out[: len(out) - limit]
+        return out
 
     def __len__(self) -> int:
         return self._q.qsize()
