@@ -29,7 +29,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_realtime import ring_scenario, role_of  # noqa: E402
-from helpers_proc import FleetRun  # noqa: E402
+from fleet.transport import keys, wire  # noqa: E402
+from helpers_proc import FleetRun, zenoh_client  # noqa: E402
 
 
 #: a leak grows a process's RSS steadily: the check looks at three consecutive windows over the last
@@ -38,7 +39,10 @@ from helpers_proc import FleetRun  # noqa: E402
 #: one-off step is not a leak (seen here: every agent +19.7 MiB at one instant of a loaded run, the
 #: router and netem node at the same instant; reported, not failed). A leak of one 200 B pose per
 #: step at 100 Hz on 16 links would be ~1 MiB per process-window of a 60 s run; the bound is a
-#: few times that.
+#: few times that. The windows end where the fleet's sim clock reached t_end: what comes after is
+#: the shutdown, no steady state (measured in loaded runs, in the last samples: the plant +18.7 and
+#: +26.5 MiB assembling its result, the router +16.1 MiB, the netem node +16.7 MiB, which failed
+#: the check when the windows ran to the last sample).
 LEAK_MIB = 1.0
 LEAK_FRAC = 0.005
 
@@ -69,10 +73,11 @@ def recording_counts(path: Path) -> dict:
 
 
 def run_soak(*, agents: int = 16, t_end: float = 60.0, rate: float = 100.0, loss: float = 20.0,
-             restart_at: float = 20.0, record: bool = False, tmp: Path | None = None) -> dict:
+             restart_at: float = 20.0, record: bool = False, tmp: Path | None = None, cold_start: bool = False) -> dict:
     """One soak run (see the module docstring); returns its figures:
     rc, report (the --json line), victim, crashes (restarts other than the victim's), rss (pid ->
-    [(wall s after ready, role, MiB)]), growth (pid -> (role, MiB at the half, MiB at the end)),
+    [(wall s after ready, role, MiB, the fleet's sim s then)]), growth (pid -> (role, MiB at the half,
+    MiB at the end of the running phase)),
     counts (with ``record``: the recording's received-vs-published counts; the launcher's recorder
     is then one of the processes sampled), stderr (the launcher's) and the run's folder."""
     tmp = tmp or Path(tempfile.mkdtemp(prefix="soak-"))
@@ -83,23 +88,40 @@ def run_soak(*, agents: int = 16, t_end: float = 60.0, rate: float = 100.0, loss
     mcap = tmp / "soak.mcap"
     fr = FleetRun([str(scen), "--mode", "realtime", "--control-rate", f"{rate:g}", "--t-end", f"{t_end:g}",
                    "--netem", f"loss {loss:g}%", "--restart", "on-failure", "--allow-slip", "--json",
-                   "--start-timeout", "300", *(["--record", str(mcap)] if record else [])], tmp / "run", tag="soak")
-    series: dict[int, list[tuple[float, str, float]]] = {}
+                   "--start-timeout", "300", *(["--record", str(mcap)] if record else []),
+                   *(["--cold-start"] if cold_start else [])], tmp / "run", tag="soak")
+    series: dict[int, list[tuple[float, str, float, float]]] = {}
     try:
         fr.start()
         fr.wait_ready(timeout=600)
         t_ready = time.monotonic()
-        while fr.proc.poll() is None:
-            now = time.monotonic() - t_ready
-            for pid, (role, mib) in rss_by_pid(fr).items():
-                series.setdefault(pid, []).append((now, role, mib))
-            time.sleep(0.5)
+        with zenoh_client(fr.endpoint) as zs:  # the fleet's sim clock: each sample says how far the run was
+            clock = {"t": 0.0}
+            dec = wire.Decoder(wire.Clock)
+
+            def on_clock(sample) -> None:
+                m = dec.decode(sample.payload.to_bytes())
+                if m is not None:
+                    clock["t"] = max(clock["t"], float(m.t))
+
+            zs.declare_subscriber(keys.clock(run=fr.run_id), on_clock)
+            while fr.proc.poll() is None:
+                now, sim_t = time.monotonic() - t_ready, clock["t"]
+                for pid, (role, mib) in rss_by_pid(fr).items():
+                    series.setdefault(pid, []).append((now, role, mib, sim_t))
+                time.sleep(0.5)
         rc = fr.wait(timeout=300)
     finally:
         fr.cleanup()
     rep = fr.json() if rc in (0, 3) else {}
+    # the windows cover the run while it ran: samples until the plant's clock reached its end (or the
+    # last one it reached, for a run that ended early); the shutdown after it (the plant assembling
+    # its result, sessions closing, the recorder's final drain) is no steady state
+    t_last = max((x[3] for ser in series.values() for x in ser), default=0.0)
+    t_stop = min(t_end, t_last) - 2.0 / rate
     growth, windows = {}, {}
     for pid, ser in series.items():
+        ser = [x for x in ser if x[3] < t_stop] or ser[:1]
         if ser[-1][0] - ser[0][0] < 20.0:  # (a node that lived less than 20 s: the restarted one)
             continue
         t0, t1 = ser[0][0], ser[-1][0]
@@ -173,11 +195,13 @@ def main() -> int:
     ap.add_argument("--loss", type=float, default=20.0, help="loss on every link, %%")
     ap.add_argument("--restart-at", type=float, default=20.0, help="simulated s of the scheduled restart of one agent")
     ap.add_argument("--record", action="store_true", help="with the launcher's recorder (--record), checked too")
+    ap.add_argument("--cold-start", action="store_true", help="nodes as fresh interpreters (fleet run --cold-start), "
+                    "not forked from the warm fork server")
     args = ap.parse_args()
     print(f"soak: {args.agents} agents, realtime {args.rate:g} Hz, {args.t_end:g} s, loss {args.loss:g} % on every "
           f"link, agent {args.agents // 2 + 1} restarted at {args.restart_at:g} s (a [[faults]] restart)", flush=True)
     fig = run_soak(agents=args.agents, t_end=args.t_end, rate=args.rate, loss=args.loss, restart_at=args.restart_at,
-                   record=args.record)
+                   record=args.record, cold_start=args.cold_start)
     rep = fig["report"]
     print(f"  launcher exit {fig['rc']}; restarts {rep.get('restarts')}; departures {rep.get('departures')}; "
           f"dead at the end {rep.get('dead_agents')}; diverged {rep.get('diverged')}; "
