@@ -1,6 +1,6 @@
 """Soak: a realtime fleet under loss with one agent restart; crashes, memory growth and timing.
 
-    .venv/bin/python benchmarks/soak.py [--agents 16] [--t-end 60] [--rate 100] [--loss 20] [--restart-at 20]
+    .venv/bin/python benchmarks/soak.py [--agents 16] [--t-end 120] [--rate 100] [--loss 20] [--restart-at 20]
 
 The ring scenario of bench_realtime.py (N vessels, b_i = 1, started on their slots, a 1.5 m/s cruise),
 `fleet run --mode realtime --netem "loss L%" --restart on-failure --allow-slip --json`, with a
@@ -34,11 +34,14 @@ from helpers_proc import FleetRun, zenoh_client  # noqa: E402
 
 
 #: a leak grows a process's RSS steadily: the check looks at three consecutive windows over the last
-#: three quarters of the run (the first quarter is warm-up: imports, numba, zenoh buffers) and calls
+#: half of the run (the first half is warm-up: imports, numba, zenoh buffers; measured in a 240 s run
+#: of this soak on a loaded machine, the netem node's RSS rose 91.8 -> 99.1 -> 101.5 MiB over the
+#: first 20 % (~70 s of wall time) and stayed within 0.7 MiB of that after, which a 60 s run whose
+#: windows began at a quarter took for a leak) and calls
 #: a process leaking when its RSS grew by more than LEAK_MIB + LEAK_FRAC x RSS in EVERY window. A
 #: one-off step is not a leak (seen here: every agent +19.7 MiB at one instant of a loaded run, the
 #: router and netem node at the same instant; reported, not failed). A leak of one 200 B pose per
-#: step at 100 Hz on 16 links would be ~1 MiB per process-window of a 60 s run; the bound is a
+#: step at 100 Hz on 16 links would be ~1 MiB per process-window of the soak; the bound is a
 #: few times that. The windows end where the fleet's sim clock reached t_end: what comes after is
 #: the shutdown, no steady state (measured in loaded runs, in the last samples: the plant +18.7 and
 #: +26.5 MiB assembling its result, the router +16.1 MiB, the netem node +16.7 MiB, which failed
@@ -72,7 +75,7 @@ def recording_counts(path: Path) -> dict:
     return {}
 
 
-def run_soak(*, agents: int = 16, t_end: float = 60.0, rate: float = 100.0, loss: float = 20.0,
+def run_soak(*, agents: int = 16, t_end: float = 120.0, rate: float = 100.0, loss: float = 20.0,
              restart_at: float = 20.0, record: bool = False, tmp: Path | None = None, cold_start: bool = False) -> dict:
     """One soak run (see the module docstring); returns its figures:
     rc, report (the --json line), victim, crashes (restarts other than the victim's), rss (pid ->
@@ -130,7 +133,7 @@ def run_soak(*, agents: int = 16, t_end: float = 60.0, rate: float = 100.0, loss
             return min(ser, key=lambda x: abs(x[0] - (t0 + frac * (t1 - t0))))[2]
 
         growth[pid] = (ser[0][1], at(0.5), ser[-1][2])
-        windows[pid] = (ser[0][1], [at(0.25), at(0.5), at(0.75), ser[-1][2]])
+        windows[pid] = (ser[0][1], [at(0.5), at(2 / 3), at(5 / 6), ser[-1][2]])
     import json
 
     (tmp / "rss.json").write_text(json.dumps({str(k): v for k, v in series.items()}))  # for a look afterwards
@@ -144,7 +147,7 @@ def check(fig: dict) -> list[str]:
     """What a soak must hold, as failures (empty: it held): the run ended (exit 0 or 3, slips
     allowed), nothing crashed but the restarted agent, which came back, no node dropped a message
     as malformed, and no process leaked (its RSS grew by more than LEAK_MIB + LEAK_FRAC x RSS in
-    each of the three windows over the last three quarters of the run). A divergence is reported,
+    each of the three windows over the last half of the run). A divergence is reported,
     not failed: on a machine that runs 16 realtime agents far behind real time (missed states,
     late taus) the formation may blow up, which is the realtime figures' subject (issue 14), not
     the soak's; the plant then ends the run early and the windows cover what ran."""
@@ -190,7 +193,7 @@ def check_recording(fig: dict) -> list[str]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agents", type=int, default=16)
-    ap.add_argument("--t-end", type=float, default=60.0)
+    ap.add_argument("--t-end", type=float, default=120.0)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--loss", type=float, default=20.0, help="loss on every link, %%")
     ap.add_argument("--restart-at", type=float, default=20.0, help="simulated s of the scheduled restart of one agent")
