@@ -395,6 +395,25 @@ def test_recorder_argv_takes_only_the_options_it_knows():
     assert (args.controller, args.run, args.stale, args.control_rate, args.scenario) == ("lc", "r1", "drop", 100.0,
                                                                                          str(PAPER))
     assert args.connect == ["tcp/127.0.0.1:1"] and args.plant_result == "r.npz"
+    assert args.nice == 0
+    nice = recorder_argv(py=["py"], file="f.mcap", node_args=node_args, endpoint="tcp/127.0.0.1:1", nice=19)
+    assert parser().parse_args(nice[2:]).nice == 19
+
+
+def test_fleet_run_record_nice_reaches_its_recorder_and_is_checked():
+    """`fleet run --record-nice N` is the recorder's `--nice N` (0..19); a value out of range is refused
+    by the launcher's parser, naming the option."""
+    import contextlib
+    import io
+
+    from fleet.apps import launcher
+
+    assert launcher.build_parser().parse_args([str(PAPER), "--record", "x.mcap", "--record-nice", "19"]).record_nice == 19
+    assert launcher.build_parser().parse_args([str(PAPER)]).record_nice == 0
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), pytest.raises(SystemExit):
+        launcher.build_parser().parse_args([str(PAPER), "--record-nice", "20"])
+    assert "--record-nice" in err.getvalue()
 
 
 def test_the_launchers_recorder_resolves_the_run_as_its_nodes_do():

@@ -250,7 +250,8 @@ def _status(mon: Monitor, t_start: float) -> str:
     return f"t {c.t:7.2f} s  rtf {c.t / wall:5.1f}x  |e| {e:9.4f}{links}"
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """`fleet run`'s command line."""
     p = argparse.ArgumentParser(prog="fleet run", description="Run the fleet as separate processes over Zenoh.")
     add_run_options(p)
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"))
@@ -269,6 +270,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--start-timeout", type=positive_seconds, default=120.0)
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record the run to an MCAP file (a recorder node, started before the others)")
+    p.add_argument("--record-nice", type=int, default=0, choices=range(20), metavar="0..19",
+                   help="with --record: the recorder's scheduling group's nice (`fleet record --nice`; default 0, "
+                        "a fair share; 19 halves its effect on realtime jitter but can starve it on a saturated "
+                        "machine: the file's counts say what it missed)")
     p.add_argument("--restart", default="never", choices=("never", "on-failure"),
                    help="start a crashed or killed agent (or, realtime, the netem node) again (back-off 0.5 s, "
                         "doubling); an agent rejoins at the plant's next step, announced to the netem node")
@@ -293,6 +298,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep-logs", action="store_true",
                    help="keep the node-log folder (fleet-<run>-* in the temp directory) after a successful run "
                         "(a failed run always keeps it)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         run = run_spec_from_args(args)
@@ -430,7 +440,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             from fleet.nodes.record_node import recorder_argv, wait_recorder
 
             rec_argv = recorder_argv(py=py, file=args.record, node_args=common, endpoint=endpoint,
-                                     plant_result=str(result))
+                                     plant_result=str(result), nice=args.record_nice)
             if args.auth:
                 rec_argv += ["--auth", str(Path(args.auth).resolve())]
             rec_argv += _tls_argv(args, router=False)

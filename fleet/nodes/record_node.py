@@ -510,10 +510,13 @@ if __name__ == "__main__":
 
 
 def recorder_argv(*, py: list[str], file: str, node_args: list[str], endpoint: str,
-                  plant_result: str | None = None) -> list[str]:
+                  plant_result: str | None = None, nice: int = 0) -> list[str]:
     """The recorder's command line in a `fleet run`: ``node_args`` are the options every node gets
-    (the scenario first), ``endpoint`` the router's, ``plant_result`` the plant's --result file."""
+    (the scenario first), ``endpoint`` the router's, ``plant_result`` the plant's --result file,
+    ``nice`` its scheduling group's nice (``fleet record --nice``: 0..19)."""
     extra = ["--plant-result", str(plant_result)] if plant_result else []
+    if nice:
+        extra += ["--nice", str(int(nice))]
     picked: list[str] = []
     rest = list(node_args[1:])
     while rest:  # only the options this node knows: a launcher may give its nodes more
