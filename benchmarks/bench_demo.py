@@ -27,25 +27,17 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_realtime import role_of  # noqa: E402
-from helpers_proc import free_port, is_fork_server  # noqa: E402
+from bench_realtime import process_role  # noqa: E402
+from helpers_proc import free_port  # noqa: E402
 
 
 def roles(demo: psutil.Process) -> dict[int, tuple[str, psutil.Process]]:
     out = {demo.pid: ("viewer (demo)", demo)}
     for p in demo.children(recursive=True):
         try:
-            cl = p.cmdline()
-            if is_fork_server(cl):
-                role = "fork-server"
-            elif "run" in cl[:4] or (len(cl) > 3 and cl[3] == "run"):
-                role = "launcher"
-            else:
-                role = role_of(cl)
-                role = "agent" if role.startswith("agent") else role
+            out[p.pid] = (process_role(p.cmdline()), p)
         except (psutil.Error, ValueError, IndexError):
             continue
-        out[p.pid] = (role, p)
     return out
 
 

@@ -33,8 +33,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_realtime import ring_scenario, role_of  # noqa: E402
-from helpers_proc import FleetRun, is_fork_server  # noqa: E402
+from bench_realtime import process_role, ring_scenario  # noqa: E402
+from helpers_proc import FleetRun  # noqa: E402
 
 MIB = 2**20
 
@@ -47,14 +47,7 @@ def sample(fr: FleetRun) -> dict[str, list[dict[str, float]]]:
     for p in procs:
         try:
             m = p.memory_full_info()
-            cl = p.cmdline()
-            if p.pid == fr.proc.pid:
-                role = "launcher"
-            elif is_fork_server(cl):
-                role = "fork-server"
-            else:
-                role = role_of(cl)
-                role = "agent" if role.startswith("agent") else role
+            role = process_role(p.cmdline())
         except (psutil.Error, ValueError, IndexError):
             continue
         out.setdefault(role, []).append({"rss": m.rss / MIB, "pss": m.pss / MIB, "uss": m.uss / MIB})

@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from helpers_proc import PAPER, FleetRun, argv_of  # noqa: E402
+from helpers_proc import PAPER, FleetRun, argv_of, is_fork_server  # noqa: E402
 
 SPACING = 10.0
 
@@ -74,6 +74,15 @@ def role_of(cmdline: list[str]) -> str:
         return "router"
     role = cmdline[cmdline.index("fleet") + 1]
     return role + cmdline[cmdline.index("--id") + 1] if role == "agent" else role
+
+
+def process_role(cmdline: list[str]) -> str:
+    """The role of any process of a run, the agents pooled: "agent", "plant", "netem", "router",
+    "record", "launcher" (``fleet run``), "demo" (``fleet demo``: the viewer) or "fork-server"."""
+    if is_fork_server(cmdline):
+        return "fork-server"
+    role = role_of(cmdline)
+    return "agent" if role.startswith("agent") else {"run": "launcher"}.get(role, role)
 
 
 def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, record: Path | None = None) -> dict:
