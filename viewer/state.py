@@ -10,7 +10,7 @@ naming it). `viewer.app.ViewerNode` is the wiring around it: zenoh subscribers a
 scene and the GUI, the update loop. The replay viewer and tests use the model without a session.
 
 Threads: GUI callbacks (viser's thread pool) and the update loop share one instance; every method
-that reads or writes more than one field holds ``lock`` (re-entrant).
+that reads or writes more than one field holds its one re-entrant lock.
 """
 
 from __future__ import annotations
@@ -196,7 +196,6 @@ class FleetState:
         self.netem_acks: dict[int, wire.NetemAck] = {}
         self.netem_sent: dict[int, str] = {}
         self.status = {"formation": "", "links": "", "plant": ""}
-        self._graph_changed = scenario is not None
         self._formation_changed = scenario is not None
         self._dec = {
             "state": wire.Decoder(wire.VesselState),
@@ -207,11 +206,6 @@ class FleetState:
             "ack": wire.Decoder(wire.NetemAck),
             "netem_config": wire.Decoder(wire.NetemConfig),
         }
-
-    @property
-    def lock(self) -> threading.RLock:
-        """The state's lock (held by every method that reads or writes more than one field)."""
-        return self._lock
 
     def dropped(self) -> dict[str, int]:
         """Per message kind: how many payloads were dropped as malformed (none is ever applied)."""
@@ -229,7 +223,6 @@ class FleetState:
         if self.delta is None or self.delta.shape[0] != self.n:
             self.delta = np.zeros((self.n, self.n, 6))
             self.offsets = np.zeros((self.n, 6))
-        self._graph_changed = True
 
     def _offsets_or_zero(self, delta: np.ndarray) -> np.ndarray:
         try:
@@ -586,7 +579,7 @@ class FleetState:
 
     def formation_request(self, edit: V.FormationEdit) -> wire.Formation:
         """The Formation message of ``edit``, one version above any seen (call :meth:`formation_sent`
-        once it is published, under ``lock`` with this call so that versions stay distinct)."""
+        once it is published, under the state's lock with this call so that versions stay distinct)."""
         with self._lock:
             version = max(self.formation_version, self._max_version_seen) + 1
             step, t = self._stamp()
