@@ -13,7 +13,10 @@ Beside them, in the same benchmark run, the raw zenoh one-way hop and round trip
 processes through a Python router (benchmarks/bench_zenoh_hops.measure). A lockstep step needs four
 sequential hops (state -> agent, pose -> netem, bundle -> agent, tau -> plant), each one
 client -> router -> client; the target is step <= 1.5 x (4 x one-way hop), and >= 10x real time at
-100 Hz. With --profile DIR, one more 100 Hz run with every node under cProfile (DIR/<node>.prof,
+100 Hz. Each run twice: the router, plant and netem node as three processes (the default), and
+with `fleet run --hub` (one process: each hop one leg, agent <-> hub; its floor is 4 x the raw
+one-leg hop, measured peer to peer). Then (unless --no-16) a 16-vessel ring at 100 Hz in both
+layouts (target >= 3x real time). With --profile DIR, one more 100 Hz run with every node under cProfile (DIR/<node>.prof,
 top functions printed).
 """
 
@@ -40,11 +43,12 @@ from bench_realtime import role_of  # noqa: E402
 from helpers_proc import PAPER, FleetRun, ProcGroup, free_port, node_argv, wait_until, zenoh_client  # noqa: E402
 
 
-def hops(count: int) -> dict[str, float]:
-    """One-way (1 kHz paced) and round trip through a Python router, p50/p99/mean in us."""
+def hops(count: int, topology: str = "router") -> dict[str, float]:
+    """One-way (1 kHz paced) and round trip, p50/p99/mean in us: through a Python router (two legs,
+    client -> router -> client), or "peer" (one leg, as an agent to the hub)."""
     from bench_zenoh_hops import measure
 
-    lines = measure("router", count)
+    lines = measure(topology, count)
     out: dict[str, float] = {}
     for line in lines:
         m = re.search(r"p50\s+([\d.]+) us\s+p99\s+([\d.]+) us\s+mean\s+([\d.]+) us", line)
@@ -93,9 +97,17 @@ def cpu_seconds(procs: dict[int, psutil.Process]) -> dict[int, float]:
     return out
 
 
-def lockstep_run(rate: float, steps: int, tmp: Path) -> dict:
+def lockstep_run(rate: float, steps: int, tmp: Path, *, hub: bool = False, agents: int = 4) -> dict:
     t_end = steps / rate
-    args = [str(PAPER), "--t-end", f"{t_end:g}", "--control-rate", f"{rate:g}", "--seed", "7", "--json"]
+    scen = PAPER
+    if agents != 4:  # bench_realtime's ring of N vessels (b_i = 1, started on the slots)
+        from bench_realtime import ring_scenario
+
+        scen = tmp / f"ring{agents}.toml"
+        scen.write_text(ring_scenario(agents, t_end, rate))
+    args = [str(scen), "--t-end", f"{t_end:g}", "--control-rate", f"{rate:g}", "--seed", "7", "--json"]
+    if hub:
+        args.append("--hub")
     fr = FleetRun(args, tmp, tag=f"bench-ls-{int(rate)}")
     names: dict[int, str] = {}
     procs: dict[int, psutil.Process] = {}
@@ -131,7 +143,7 @@ def lockstep_run(rate: float, steps: int, tmp: Path) -> dict:
     steady_cpu = steady_cpu or base_cpu
     cpu_steady = {names[pid]: (last_cpu.get(pid, steady_cpu[pid]) - steady_cpu[pid]) / max(1, steps - k_steady)
                   for pid in steady_cpu}
-    return {"rate": rate, "steps": steps, "wall_s": rep["wall_s"], "sim_s": rep["sim_s"], "rtf": rep["rtf"],
+    return {"rate": rate, "hub": hub, "agents": agents, "steps": steps, "wall_s": rep["wall_s"], "sim_s": rep["sim_s"], "rtf": rep["rtf"],
             "step_ms": rep["wall_s"] / steps * 1e3, "steady_step_ms": steady, "cpu": cpu, "cpu_steady": cpu_steady}
 
 
@@ -188,6 +200,8 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=2000, help="lockstep steps per run")
     ap.add_argument("--hop-count", type=int, default=1000)
     ap.add_argument("--profile", default=None, metavar="DIR", help="also profile every node of a 100 Hz run")
+    ap.add_argument("--no-16", dest="agents16", action="store_false",
+                    help="skip the 16-agent ring runs (100 Hz, both layouts)")
     args = ap.parse_args()
     t0 = time.monotonic()
     la = os.getloadavg()
@@ -195,22 +209,35 @@ def main() -> int:
           f"load average at start {la[0]:.2f} {la[1]:.2f} {la[2]:.2f}")
     tmp = Path(tempfile.mkdtemp(prefix="bench-lockstep-"))
     h = hops(args.hop_count)
+    hp = hops(args.hop_count, "peer")
     four = 4 * h["oneway_p50"] / 1e3
-    results = [lockstep_run(rate, args.steps, tmp) for rate in (100.0, 1000.0)]
+    four_leg = 4 * hp["oneway_p50"] / 1e3
+    results = []
+    for rate in (100.0, 1000.0):  # the two layouts alternated, so the machine's drift hits both alike
+        for hub in (False, True):
+            results.append(lockstep_run(rate, args.steps, tmp, hub=hub))
+    for hub in (False, True):
+        if args.agents16:
+            results.append(lockstep_run(100.0, args.steps, tmp, hub=hub, agents=16))
     h2 = hops(args.hop_count)  # again after the runs: shows the drift of the machine
     print(f"\nraw zenoh through the router (before / after the runs): one-way p50 {h['oneway_p50']:.0f} / "
           f"{h2['oneway_p50']:.0f} us, round trip p50 {h['rtt_p50']:.0f} / {h2['rtt_p50']:.0f} us; "
           f"4 one-way hops = {four:.3f} ms")
+    print(f"raw zenoh, one leg (peer to peer, as agent <-> hub): one-way p50 {hp['oneway_p50']:.0f} us, round trip "
+          f"p50 {hp['rtt_p50']:.0f} us; 4 one-leg hops = {four_leg:.3f} ms")
     for r in results:
         tot_cpu = sum(r["cpu"].values())
         cpu_txt = ", ".join(f"{k} {v / r['steps'] * 1e3:.2f}" for k, v in sorted(r["cpu"].items()))
         steady = r["steady_step_ms"]
-        print(f"\n{r['rate']:6.0f} Hz: {r['steps']} steps, sim {r['sim_s']:.2f} s in wall {r['wall_s']:.2f} s -> "
-              f"RTF {r['rtf']:.2f}x (target >= 10x at 100 Hz)")
+        layout = "hub (router + plant + netem in one process)" if r["hub"] else "router, plant, netem: 3 processes"
+        target = ">= 10x at 100 Hz" if r["agents"] == 4 else ">= 3x with 16 agents at 100 Hz"
+        print(f"\n{r['agents']} agents, {r['rate']:.0f} Hz, {layout}: {r['steps']} steps, sim {r['sim_s']:.2f} s in "
+              f"wall {r['wall_s']:.2f} s -> RTF {r['rtf']:.2f}x (target {target})")
         print(f"         per step {r['step_ms']:.3f} ms (wall_s/steps); steady {steady if steady is None else round(steady, 3)} ms "
               f"(clock slope after 1 s sim)")
-        print(f"         step / (4 x one-way hop) = {r['step_ms'] / four:.2f} (steady {steady / four if steady else float('nan'):.2f}; "
-              f"target <= 1.5)")
+        floor, what = (four_leg, "one-leg hop") if r["hub"] else (four, "one-way hop through the router")
+        print(f"         step / (4 x {what}) = {r['step_ms'] / floor:.2f} "
+              f"(steady {steady / floor if steady else float('nan'):.2f}; target <= 1.5)")
         print(f"         CPU ms per step, whole run after ready: total {tot_cpu / r['steps'] * 1e3:.2f} ({cpu_txt})")
         cs = r["cpu_steady"]
         print(f"         CPU ms per step, steady state: total {sum(cs.values()) * 1e3:.2f} ("

@@ -272,6 +272,15 @@ def test_sim_t_end_1e9_exits_2_quickly_with_the_size():
     assert "Traceback" not in p.stderr and p.stdout == ""
 
 
+def test_run_hub_refuses_a_hosts_file_before_starting_anything(capsys, tmp_path):
+    """`fleet run --hub` puts the plant and the netem node in the router's process: it refuses a hosts
+    file (the hub is one process on one host), whatever the file holds."""
+    from fleet.apps import launcher
+
+    assert launcher.main([str(PAPER), "--hub", "--hosts", str(tmp_path / "hosts.toml"), "--run", "never"]) == 2
+    assert "--hub with --hosts" in capsys.readouterr().err
+
+
 def test_run_refuses_a_huge_t_end_before_starting_anything(capsys):
     from fleet.apps import launcher
 

@@ -4,7 +4,8 @@
   paper's nominal, disturbance and noise cases and with a seeded netem delay + jitter + loss; with
   an acoustic channel (range-dependent delay and loss from the TRUE positions) under sensor noise; one
   longer nominal case at 1 kHz control;
-- two lockstep runs with one seed are identical;
+- two lockstep runs with one seed are identical; `--hub` (router + plant + netem in one process)
+  runs the same steps bit for bit;
 - garbage, truncated, NaN-filled and wrong-type payloads on the run's keys are dropped and counted,
   every node keeps running and the result is unchanged (the barrier neither advances nor stalls);
 - two runs at once (separate launchers; and two runs sharing ONE router) do not see each other.
@@ -105,6 +106,24 @@ def test_lockstep_equals_engine(runs, name):
             assert st[into_end]["delivered"] > 1.3 * st[into_middle]["delivered"], st
     else:
         assert all(s["dropped"] == 0 and s["delivered"] == 300 for s in report["links"].values())
+
+
+@pytest.mark.parametrize("name", ["noise", "netem", "acoustic"])
+def test_the_hub_runs_the_same_steps_as_three_processes(runs, tmp_path, name):
+    """`fleet run --hub` (router, plant and netem node in one process): the same run bit for bit as
+    the router, plant and netem node as three processes, and as the engine; the same link counts."""
+    args = BASE + CASES[name]
+    three_trace, three, sim_trace = runs(name, args)
+    rc, fr = run_to_end([str(PAPER), *args, "--hub", "--json", "--trace", str(tmp_path / "hub.npz")], tmp_path,
+                        tag=f"ls-hub-{name}")
+    assert rc == 0, fr.diagnostics()
+    hub = fr.json()
+    assert load_trace(tmp_path / "hub.npz")["t"].shape[0] == 300
+    assert max(trace_diff(tmp_path / "hub.npz", three_trace).values()) == 0.0
+    assert max(trace_diff(tmp_path / "hub.npz", sim_trace).values()) <= TOL
+    assert hub["processes"] == 5 and three["processes"] == 7  # hub + 4 agents; router, netem, 4 agents, plant
+    assert hub["links"] == three["links"]
+    assert hub["dead_agents"] == [] and hub["rms_consensus_error"] == three["rms_consensus_error"]
 
 
 def test_lockstep_equals_engine_1khz(tmp_path):

@@ -6,6 +6,7 @@
   fleet demo [SCENARIO]       realtime fleet + web viewer (the project's main job)
   fleet viewer --connect ...  attach a viewer to a running fleet
   fleet plant|agent|netem|router   the nodes, runnable alone for multi-host runs
+  fleet hub                   router + plant + netem node in one process (`fleet run --hub`)
   fleet netem set LINK SPEC / fleet netem show   live link control
   fleet sweep SCENARIO ...    communication-fault sweeps
   fleet record FILE.mcap --connect ENDPOINT --run ID   record a running fleet (MCAP)
@@ -108,6 +109,7 @@ COMMANDS = {
     "plant": lambda a: _module_main("plant.node", a),
     "agent": lambda a: _module_main("agents.node", a),
     "router": lambda a: _module_main("fleet.transport.router", a),
+    "hub": lambda a: _module_main("fleet.nodes.hub", a),
     "sweep": lambda a: _module_main("fleet.apps.sweep", a),
     "record": lambda a: _module_main("fleet.nodes.record_node", a),
     "report": lambda a: _report_main("main_report", a),

@@ -295,6 +295,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cold-start", action="store_true",
                    help="start each node as a fresh interpreter (by default, on one machine, nodes are forked "
                         "from one warm process: fleet.apps.forkserver; ready ~2x sooner)")
+    p.add_argument("--hub", action="store_true",
+                   help="the router, the plant and the netem node in one process (`fleet hub`): each hop of a step "
+                        "is one network leg instead of two (benchmarks/bench_lockstep.py measures both); the agents "
+                        "stay one process each. Not with --hosts; --restart then restarts agents only (not the netem node)")
     p.add_argument("--keep-logs", action="store_true",
                    help="keep the node-log folder (fleet-<run>-* in the temp directory) after a successful run "
                         "(a failed run always keeps it)")
@@ -315,6 +319,9 @@ def main(argv: list[str] | None = None) -> int:
     rid = args.run or f"run-{os.getpid()}"
     hosts = None
     try:
+        if args.hub and args.hosts:
+            raise HostsError("--hub with --hosts: the hub is one process on one host (put the plant, the netem "
+                             "node and the router on one host in the hosts file instead)")
         if args.auth:
             from fleet.transport.session import read_credentials
 
@@ -405,12 +412,17 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         # lockstep: the router's lease too (a resumed SIGSTOPped agent otherwise finds the router's 500 ms
         # lease past, drops its link and reconnects: its token flaps just as the plant takes it back)
         lease = ["--lease-ms", str(LOCKSTEP_LEASE_MS)] if args.mode == "lockstep" else []
-        routers = [("router", [sys.executable, "-m", "fleet.transport.router", "--listen", endpoint, "--run", rid, *auth,
-                               *_tls_argv(args, router=True), *lease])]
         conn = ["--connect", endpoint, *auth, *_tls_argv(args, router=False)]
-        nodes = ([("netem", py + ["netem"] + common + conn)]
-                 + [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
-                 + [("plant", py + ["plant"] + common + conn + ["--result", str(result)])])
+        agents = [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
+        if args.hub:  # one process: router + plant + netem (common holds the lockstep lease)
+            routers = [("router", py + ["hub"] + common + ["--mode", "router", "--listen", endpoint, *auth,
+                                                         *_tls_argv(args, router=True), "--result", str(result)])]
+            nodes = agents
+        else:
+            routers = [("router", [sys.executable, "-m", "fleet.transport.router", "--listen", endpoint, "--run", rid,
+                                   *auth, *_tls_argv(args, router=True), *lease])]
+            nodes = ([("netem", py + ["netem"] + common + conn)] + agents
+                     + [("plant", py + ["plant"] + common + conn + ["--result", str(result)])])
         mon_endpoint = endpoint
     children: list[Child] = []
     restarts = Restarts(policy=args.restart, limit=args.max_restarts, mode=args.mode)
@@ -451,7 +463,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 return 1
         for name, argv in nodes:
             children.append(Child(name, argv, logdir, spawner=spawner))
-        plant = children[-1]
+        plant = children[0] if args.hub else children[-1]  # the process whose end (or result) ends the run
+        hub = bool(args.hub)
         need = {("agent", str(i + 1)) for i in range(run.n)} | {("netem", "0"), ("plant", "0")}
         deadline = time.monotonic() + args.start_timeout
         ready = False
@@ -470,8 +483,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                     print(f"fleet run: node {c.name} exited with code {c.proc.returncode}:\n{c.tail()}",
                           file=sys.stderr)
                     return 1
-            if plant.proc.poll() is not None:
-                break
+            if plant.proc.poll() is not None or (hub and ready and result.exists()):
+                break  # the hub writes the result and stays up (the router) until stopped
             if not ready and need <= mon.live.snapshot():
                 ready = True
                 t_start = time.monotonic()
@@ -508,7 +521,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 except subprocess.TimeoutExpired:
                     print(f"fleet run: the plant did not stop within {PLANT_STOP_S:.0f} s of SIGTERM",
                           file=sys.stderr)
-        elif plant.proc.returncode != 0:
+        elif plant.proc.poll() is not None and plant.proc.returncode != 0:
             print(f"fleet run: the plant exited with code {plant.proc.returncode}:\n{plant.tail()}", file=sys.stderr)
             return 1
         # let the netem node's final statistics arrive

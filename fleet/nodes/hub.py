@@ -1,0 +1,105 @@
+"""``fleet hub``: the run's router, plant and netem node in one process (``fleet run --hub``).
+
+    python -m fleet hub --scenario FILE --run RUN --listen tcp/127.0.0.1:PORT --result R.npz [run options]
+
+A lockstep step is a chain of four sequential hops (state -> agent, pose -> netem, bundle -> agent,
+tau -> plant). With the router, the plant and the netem node as three processes, each hop is two
+network legs (client -> router -> client). Here the plant and the netem node are the router's own
+session: every hop is one leg (agent <-> this process), and the router forwards nothing of theirs.
+The nodes are the same classes (`plant.node.PlantNode`, `netem.node.NetemNode`), on one session:
+the plant in the main thread, the netem node in a thread. They declare their own liveliness tokens
+(plant/0, netem/0, and router/0 as the router does). The agents stay one process each.
+
+When ready it prints ``router listening on ENDPOINT`` (flushed), as `fleet.transport.router` does,
+then runs the plant to its end. The end of the run is the plant's result file (``--result``): the
+process stays up after it, routing and carrying poses as a separate router and netem node would,
+until SIGTERM or SIGINT. It exits at once, non-zero, if the plant fails or the netem node raises. What holds in lockstep holds
+unchanged (the same messages, the same order at each node): the result equals the engine's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+
+from fleet.run.nodeoptions import NodeOptions, node_parser
+from fleet.run.runspec import netem_from_args, run_info_of, run_spec_from_args
+from fleet.run.scenario import ScenarioError, parse_scenario, read_scenario_text
+from fleet.transport import keys
+from fleet.transport.nodeutil import StopFlag
+from fleet.transport.session import config_from_args, open_session
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = node_parser("fleet hub", "The run's router, plant and netem node in one process.")
+    p.add_argument("--result", default=None, metavar="FILE.npz", help="the plant writes the recorded run here")
+    p.set_defaults(mode="router")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from netem.node import NetemNode
+    from plant.node import PlantNode
+
+    args = build_parser().parse_args(argv)
+    if args.mode != "router":
+        print("fleet hub: --mode must be router (the hub is the run's router)", file=sys.stderr)
+        return 2
+    if not args.listen:
+        print("fleet hub: --listen ENDPOINT is required (the agents connect to it)", file=sys.stderr)
+        return 2
+    stop = StopFlag()
+    try:
+        text = read_scenario_text(args.scenario)
+        sc = parse_scenario(text, source=str(args.scenario))
+        run = run_spec_from_args(argparse.Namespace(**{**vars(args), "scenario": sc}))
+        spec = netem_from_args(run, args.netem)
+        opts = NodeOptions.from_args(args)
+        info = run_info_of(run=run, text=text, source=str(args.scenario), opts=opts)
+        config = config_from_args(args)
+    except (ScenarioError, ValueError) as exc:
+        print(f"fleet hub: {exc}", file=sys.stderr)
+        return 2
+    try:
+        cm = open_session(config)
+        s = cm.__enter__()
+    except Exception as exc:  # zenoh.ZError: port in use, bad endpoint
+        print(f"fleet hub: cannot open session: {exc}", file=sys.stderr)
+        return 1
+    netem_stop = StopFlag(install=False)
+    errors: list[BaseException] = []
+    try:
+        s.liveliness().declare_token(keys.liveliness(run=opts.run, role="router", ident=0))
+        print(f"router listening on {' '.join(args.listen)}", flush=True)
+        netem = NetemNode(s, run, opts, netem_stop, spec)
+        plant = PlantNode(s, run, opts, stop, info=info)
+
+        def netem_body() -> None:
+            try:
+                netem.start()
+                netem.run_lockstep() if netem.mode == "lockstep" else netem.run_realtime()
+            except BaseException as exc:  # reported by the main thread, which then stops
+                errors.append(exc)
+                stop.set()
+
+        th = threading.Thread(target=netem_body, name="netem", daemon=True)
+        th.start()
+        rc = plant.run_loop()
+        if rc == 0 and not errors:  # the plant wrote its result: route (and carry poses) until told to stop,
+            stop.wait()             # as the router and the netem node do in a run of three processes
+        netem_stop.set()
+        th.join(timeout=5.0)
+    finally:
+        netem_stop.set()
+        cm.__exit__(None, None, None)
+    if errors:
+        print(f"fleet hub: the netem node failed: {errors[0]!r}", file=sys.stderr)
+        return 1
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
