@@ -2,10 +2,12 @@
 
     fleet demo [SCENARIO] [--port 8080] [--host 127.0.0.1] [--controller blc|lc|lsmc]
                [--reference shared|slots] [--case nominal|disturbance|noise]
-               [--mode realtime|lockstep] [--pace X] [--rate HZ] [--no-trails]
+               [--mode realtime|lockstep] [--pace X] [--rate HZ] [--no-trails] [--no-hub]
 
 Picks a free router port on 127.0.0.1, starts ``fleet run SCENARIO --mode realtime --reference
-slots --forever --run demo-<pid> --port <router port> --control-rate 100`` as a child (a fresh interpreter), waits for
+slots --forever --run demo-<pid> --port <router port> --control-rate 100 --hub`` as a child (a fresh
+interpreter; ``--hub``: the router, the plant and the netem node in one process, the agents one
+process each; ``--no-hub`` leaves it out), waits for
 its ``fleet ready`` line, then runs the viewer in this process, connected to that router, and prints
 the URL to open. ``--mode lockstep --pace X`` runs the deterministic lockstep fleet instead, paced
 to at most X times real time (default 1): the same fleet whatever the machine's load, only slower
@@ -65,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--foxglove", type=port_value, nargs="?", const=8765, default=None, metavar="PORT",
                    help="also serve the fleet live to Foxglove at ws://127.0.0.1:PORT (default 8765; a fleet record "
                         "node with the Foxglove SDK's WebSocket server, loopback only)")
+    p.add_argument("--no-hub", action="store_true",
+                   help="run the router, the plant and the netem node as three processes (`fleet run`'s default) "
+                        "instead of one hub process (`fleet run --hub`: about 1.5x less CPU in all, "
+                        "benchmarks/bench_demo.py)")
     p.add_argument("--ready-timeout", type=positive_seconds, default=READY_TIMEOUT_S, help="seconds to wait for the fleet")
     return p
 
@@ -147,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.executable, "-m", "fleet", "run", str(args.scenario), "--mode", args.mode, "--reference",
         args.reference, "--forever", "--run", rid, "--port", str(rport), "--controller", args.controller,
         "--case", args.case,
-    ]
+    ] + ([] if args.no_hub else ["--hub"])
     if args.control_rate is not None:
         fleet_argv += ["--control-rate", str(args.control_rate)]
     if args.mode == "lockstep" and args.pace:
