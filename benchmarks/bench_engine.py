@@ -147,16 +147,24 @@ def links_section(sc, *, quick: bool) -> None:
     def bus(text):
         return lambda: LinkBus(spec=parse_netem_spec(text), n=run.n, adjacency=run.scenario.adjacency, seed=run.seed)
 
-    def med(**kw) -> float:
-        return statistics.median(timed(run, **kw)[1] for _ in range(3))
+    pairs = 5
 
-    print(f"\nlinks: paper, blc, {t_end:g} s at 1 kHz; CPU s, median of 3; ratio to ideal links (target <= 1.2x)")
-    ideal = med()
-    print(f"{'ideal links':<70} {ideal:7.3f} s   1.00x")
+    print(f"\nlinks: paper, blc, {t_end:g} s at 1 kHz; CPU s; each case run in turn with ideal links, {pairs} "
+          f"pairs: the median of the pairs' ratios (min-max) (target <= 1.2x)")
+    ideal_all: list[float] = []
     for text, policy in LINK_CASES:
         stale = StalePolicy.from_table(policy=policy, timeout=0.5)
-        cpu = med(links=bus(text), stale=stale)
-        print(f"{f'{text} / {policy}, compiled':<70} {cpu:7.3f} s   {cpu / ideal:.2f}x")
+        ratios, cpus = [], []
+        for _ in range(pairs):  # A B A B: the machine's drift hits both arms of a pair alike
+            base = timed(run)[1]
+            cpu = timed(run, links=bus(text), stale=stale)[1]
+            ideal_all.append(base)
+            cpus.append(cpu)
+            ratios.append(cpu / base)
+        print(f"{f'{text} / {policy}, compiled':<70} {statistics.median(cpus):7.3f} s   "
+              f"{statistics.median(ratios):.2f}x ({min(ratios):.2f}-{max(ratios):.2f})")
+    ideal = statistics.median(ideal_all)
+    print(f"{'ideal links (median of every pair)':<70} {ideal:7.3f} s   1.00x")
     text, policy = LINK_CASES[0]
     stale = StalePolicy.from_table(policy=policy, timeout=0.5)
     ref = statistics.median(timed(configure(sc, controller="blc", t_end=min(t_end, 5.0)), links=bus(text), stale=stale,

@@ -1,6 +1,6 @@
 """Realtime emulator load test: period jitter, missed deadlines and CPU per process for N agents.
 
-    .venv/bin/python benchmarks/bench_realtime.py [--agents 4 16 32] [--t-end 10] [--rate 100]
+    .venv/bin/python benchmarks/bench_realtime.py [--agents 4 16 32] [--t-end 10] [--rate 100] [--layout three|hub|both]
 
 For each N, a scenario is built programmatically (a temp TOML from scenarios/paper.toml with N
 vessels on a ring graph, b_i = 1, slots on a circle of 10 m spacing, every vessel started on its slot:
@@ -85,14 +85,17 @@ def process_role(cmdline: list[str]) -> str:
     return "agent" if role.startswith("agent") else {"run": "launcher"}.get(role, role)
 
 
-def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, record: Path | None = None) -> dict:
+def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, record: Path | None = None,
+            hub: bool = False) -> dict:
     scen = tmp / f"ring{n}.toml"
     scen.write_text(ring_scenario(n, t_end, rate, speed))
     args = [str(scen), "--mode", "realtime", "--control-rate", f"{rate:g}", "--t-end", f"{t_end:g}", "--json",
             "--start-timeout", "240", "--allow-slip"]  # a slip is a figure here
     if record is not None:
         args += ["--record", str(record)]
-    fr = FleetRun(args, tmp / f"n{n}{'-rec' if record else ''}", tag=f"bench-rt{n}")
+    if hub:
+        args.append("--hub")
+    fr = FleetRun(args, tmp / f"n{n}{'-rec' if record else ''}{'-hub' if hub else ''}", tag=f"bench-rt{n}")
     t_start = time.monotonic()
     try:
         fr.start()
@@ -133,7 +136,7 @@ def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, re
     rep = fr.json()
     dt = (t_last - t_first) if (t_first is not None and t_last is not None) else float("nan")
     cpu = {names[pid]: 100.0 * (last[pid] - first[pid]) / dt for pid in last if pid in first}
-    return {"n": n, "report": rep, "cpu": cpu, "startup_s": t_ready - t_start, "window_s": dt}
+    return {"n": n, "report": rep, "cpu": cpu, "startup_s": t_ready - t_start, "window_s": dt, "hub": hub}
 
 
 def show(n: int, r: dict, la: float) -> None:
@@ -143,7 +146,8 @@ def show(n: int, r: dict, la: float) -> None:
     jit, lat = rep.get("period_jitter_p99_ms"), rep.get("state_to_tau_p50_ms")
     missed, ratio = rep.get("missed_deadlines"), rep.get("missed_ratio")
     ok = (jit is not None and jit <= 2.0) and (ratio is not None and ratio < 0.01)
-    print(f"\nN = {n:2d} agents (load average before {la:.2f}; {r['startup_s']:.1f} s to ready; "
+    layout = "hub" if r.get("hub") else "router, plant, netem: 3 processes"
+    print(f"\nN = {n:2d} agents, {layout} (load average before {la:.2f}; {r['startup_s']:.1f} s to ready; "
           f"{rep['sim_s']:.1f} s sim in {rep['wall_s']:.2f} s wall; diverged {rep['diverged']})")
     print(f"  period jitter p99 (worst agent) {jit if jit is None else round(jit, 3)} ms; "
           f"state->tau p50 {lat if lat is None else round(lat, 3)} ms; missed {missed} "
@@ -166,6 +170,9 @@ def main() -> int:
     ap.add_argument("--t-end", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--speed", type=float, default=1.5, help="reference speed along x, m/s (0: station keeping)")
+    ap.add_argument("--layout", choices=("three", "hub", "both"), default="three",
+                    help="the router, plant and netem node as three processes (fleet run's default), in one "
+                         "(`fleet run --hub`), or both, run after run for each N")
     ap.add_argument("--record-pairs", type=int, default=0, metavar="K",
                     help="instead: for each N, K pairs of runs without and with the launcher's recorder "
                          "(--record), alternating; the jitter figures of both and their medians")
@@ -176,14 +183,16 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench-realtime-"))
     print(f"realtime benchmark at {args.rate:g} Hz, {args.t_end:g} s per run, reference {args.speed:g} m/s, python {sys.version.split()[0]}, "
           f"{os.cpu_count()} cpus")
+    hubs = {"three": (False,), "hub": (True,), "both": (False, True)}[args.layout]
     for n in args.agents:
-        la = os.getloadavg()[0]
-        try:
-            r = run_one(n, args.t_end, args.rate, tmp, args.speed)
-        except Exception as exc:  # noqa: BLE001 - report and go on with the next size
-            print(f"\nN = {n:2d} agents: FAILED: {exc}")
-            continue
-        show(n, r, la)
+        for hub in hubs:
+            la = os.getloadavg()[0]
+            try:
+                r = run_one(n, args.t_end, args.rate, tmp, args.speed, hub=hub)
+            except Exception as exc:  # noqa: BLE001 - report and go on with the next size
+                print(f"\nN = {n:2d} agents{' (hub)' if hub else ''}: FAILED: {exc}")
+                continue
+            show(n, r, la)
     print(f"\ntotal {time.monotonic() - t0:.1f} s")
     return 0
 
