@@ -85,8 +85,25 @@ def process_role(cmdline: list[str]) -> str:
     return "agent" if role.startswith("agent") else {"run": "launcher"}.get(role, role)
 
 
+#: a bare subscriber to every key of a run (``--listener-pairs``): counts what it gets, nothing else
+LISTENER = """
+import sys, signal, threading
+sys.path.insert(0, {root!r})
+from fleet.transport.session import make_config, open_session
+n = [0]
+done = threading.Event()
+signal.signal(signal.SIGTERM, lambda *a: done.set())
+with open_session(make_config(mode="client", connect=[{endpoint!r}])) as s:
+    sub = s.declare_subscriber("fleet/{run}/**", lambda sample: n.__setitem__(0, n[0] + 1))
+    print("listening", flush=True)
+    done.wait()
+    sub.undeclare()
+print(n[0], flush=True)
+"""
+
+
 def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, record: Path | None = None,
-            hub: bool = False) -> dict:
+            hub: bool = False, listener: bool = False) -> dict:
     scen = tmp / f"ring{n}.toml"
     scen.write_text(ring_scenario(n, t_end, rate, speed))
     args = [str(scen), "--mode", "realtime", "--control-rate", f"{rate:g}", "--t-end", f"{t_end:g}", "--json",
@@ -97,9 +114,19 @@ def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, re
         args.append("--hub")
     fr = FleetRun(args, tmp / f"n{n}{'-rec' if record else ''}{'-hub' if hub else ''}", tag=f"bench-rt{n}")
     t_start = time.monotonic()
+    lis = None
+    heard = None
     try:
         fr.start()
         fr.wait_ready(timeout=300)
+        if listener:
+            import subprocess
+
+            lis = subprocess.Popen([sys.executable, "-c", LISTENER.format(root=str(ROOT), endpoint=fr.endpoint,
+                                                                         run=fr.run_id)],
+                                   stdout=subprocess.PIPE, text=True)
+            if lis.stdout.readline().strip() != "listening":
+                raise RuntimeError("the listener did not start")
         t_ready = time.monotonic()
         procs = {p.pid: p for p in fr.nodes()}
         names = {}
@@ -130,13 +157,22 @@ def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, re
                 pass
         rc = fr.wait(timeout=300)
     finally:
+        if lis is not None:
+            lis.terminate()
+            try:
+                out, _ = lis.communicate(timeout=30)
+                heard = int(out.split()[-1]) if out.split() else None
+            except Exception:  # noqa: BLE001 - a figure lost, not the run
+                lis.kill()
+                lis.wait()
         fr.cleanup()
     if rc != 0:
         raise RuntimeError(f"N={n}: fleet run failed ({rc}):\n{fr.diagnostics()}")
     rep = fr.json()
     dt = (t_last - t_first) if (t_first is not None and t_last is not None) else float("nan")
     cpu = {names[pid]: 100.0 * (last[pid] - first[pid]) / dt for pid in last if pid in first}
-    return {"n": n, "report": rep, "cpu": cpu, "startup_s": t_ready - t_start, "window_s": dt, "hub": hub}
+    return {"n": n, "report": rep, "cpu": cpu, "startup_s": t_ready - t_start, "window_s": dt, "hub": hub,
+            "heard": heard}
 
 
 def show(n: int, r: dict, la: float) -> None:
@@ -173,6 +209,9 @@ def main() -> int:
     ap.add_argument("--layout", choices=("three", "hub", "both"), default="three",
                     help="the router, plant and netem node as three processes (fleet run's default), in one "
                          "(`fleet run --hub`), or both, run after run for each N")
+    ap.add_argument("--listener", action="store_true",
+                    help="with --record-pairs: the 'with' arm has a bare subscriber to every key of the run (it "
+                         "counts messages, writes nothing) instead of the recorder: what any full subscriber costs")
     ap.add_argument("--record-pairs", type=int, default=0, metavar="K",
                     help="instead: for each N, K pairs of runs without and with the launcher's recorder "
                          "(--record), alternating; the jitter figures of both and their medians")
@@ -203,24 +242,28 @@ def record_pairs(args) -> int:
     import statistics
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-realtime-rec-"))
+    if args.layout == "both":
+        raise SystemExit("--record-pairs: give --layout three or hub")
     print(f"recorder pairs at {args.rate:g} Hz, {args.t_end:g} s per run, {args.record_pairs} pairs per N, "
-          f"{os.cpu_count()} cpus")
+          f"layout {args.layout}, {os.cpu_count()} cpus")
     keys_ = (("period_jitter_p99_ms", "p99 jitter ms"), ("missed_ratio", "missed"), ("late_ratio", "late"),
              ("realtime_factor", "rtf"))
     for n in args.agents:
         arms: dict[str, list[dict]] = {"without": [], "with": []}
         for k in range(args.record_pairs):
             for arm in ("without", "with"):
-                rec = tmp / f"n{n}-{k}.mcap" if arm == "with" else None
+                rec = tmp / f"n{n}-{k}.mcap" if arm == "with" and not args.listener else None
                 try:
-                    r = run_one(n, args.t_end, args.rate, tmp, args.speed, record=rec)
+                    r = run_one(n, args.t_end, args.rate, tmp, args.speed, record=rec, hub=args.layout == "hub",
+                                listener=arm == "with" and args.listener)
                 except Exception as exc:  # noqa: BLE001
                     print(f"  N={n} pair {k} {arm}: FAILED: {exc}")
                     continue
                 rep = r["report"]
                 arms[arm].append(rep)
                 print(f"  N={n} pair {k} {arm:7s}: " + ", ".join(
-                    f"{label} {rep.get(key) if rep.get(key) is None else round(rep[key], 4)}" for key, label in keys_),
+                    f"{label} {rep.get(key) if rep.get(key) is None else round(rep[key], 4)}" for key, label in keys_)
+                    + (f", listener heard {r['heard']} messages" if r.get("heard") is not None else ""),
                     flush=True)
         for key, label in keys_:
             med = {a: statistics.median([r[key] for r in v if r.get(key) is not None] or [float("nan")])
