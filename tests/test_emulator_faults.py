@@ -437,12 +437,15 @@ def test_a_killed_viewer_leaves_the_fleet_unaffected(tmp_path):
 
 
 @pytest.mark.parametrize(("role", "mode"), [("plant", "lockstep"), ("netem", "realtime"), ("router", "lockstep"),
-                                           ("router", "realtime")])
+                                           ("router", "realtime"), ("hub", "realtime")])
 def test_a_killed_core_node_ends_the_run_clearly(tmp_path, role, mode):
-    """SIGKILL of the plant, the netem node or the router mid-run (no --restart): the launcher says
-    which node died, exits 1, and nothing is left running or bound (issue 10: the crash cases; all
-    six node x mode pairs measured 0.7-1.1 s from kill to exit; four kept here for the suite's time)."""
+    """SIGKILL of the plant, the netem node or the router mid-run (no --restart), or of the hub
+    (`--hub`: all three in one process): the launcher says which node died, exits 1, and nothing is
+    left running or bound (issue 10: the crash cases; all six node x mode pairs measured 0.7-1.1 s
+    from kill to exit; four kept here for the suite's time)."""
     args = [str(PAPER), "--mode", mode, "--control-rate", "100", "--t-end", "600", "--allow-slip"]
+    if role == "hub":
+        args.append("--hub")
     if mode == "lockstep":
         args += ["--pace", "1"]
     with fleet_run(args, tmp_path, tag=f"kill-{role}") as fr:

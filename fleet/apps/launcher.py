@@ -45,6 +45,10 @@ REALTIME_MAX_MISSED = 0.05
 EXIT_SLIPPED = 3
 
 
+#: children that are a router (a fresh interpreter whose first stdout line says where it listens)
+ROUTER_NAMES = ("router", "hub")
+
+
 class Child:
     """One node process: forked by ``spawner`` (a warm :class:`fleet.apps.forkserver.ForkServer`) when
     given, else (a router, whose stdout the launcher reads; the server not running) a fresh interpreter."""
@@ -57,13 +61,13 @@ class Child:
         self.spawner = spawner
         self.log_path = logdir / f"{name}.log"
         self.log = open(self.log_path, "ab" if append else "wb")
-        if spawner is not None and not name.startswith("router"):
+        if spawner is not None and not name.startswith(ROUTER_NAMES):
             try:
                 self.proc = spawner.spawn(argv, log=str(self.log_path), env=child_env())
                 return
             except ForkServerError as exc:
                 print(f"fleet run: {exc}; {name} starts as a new interpreter", file=sys.stderr)
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name.startswith("router") else self.log,
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE if name.startswith(ROUTER_NAMES) else self.log,
                                      stderr=self.log, stdin=subprocess.DEVNULL, start_new_session=True, env=child_env(),
                                      preexec_fn=die_with_parent())  # a killed launcher leaks nothing
 
@@ -415,7 +419,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         conn = ["--connect", endpoint, *auth, *_tls_argv(args, router=False)]
         agents = [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
         if args.hub:  # one process: router + plant + netem (common holds the lockstep lease)
-            routers = [("router", py + ["hub"] + common + ["--mode", "router", "--listen", endpoint, *auth,
+            routers = [("hub", py + ["hub"] + common + ["--mode", "router", "--listen", endpoint, *auth,
                                                          *_tls_argv(args, router=True), "--result", str(result)])]
             nodes = agents
         else:
@@ -522,7 +526,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                     print(f"fleet run: the plant did not stop within {PLANT_STOP_S:.0f} s of SIGTERM",
                           file=sys.stderr)
         elif plant.proc.poll() is not None and plant.proc.returncode != 0:
-            print(f"fleet run: the plant exited with code {plant.proc.returncode}:\n{plant.tail()}", file=sys.stderr)
+            print(f"fleet run: the {plant.name} exited with code {plant.proc.returncode}:\n{plant.tail()}",
+                  file=sys.stderr)
             return 1
         # let the netem node's final statistics arrive
         t_wait = time.monotonic() + (0.0 if stop.is_set() or args.mode == "realtime" else 1.0)

@@ -92,6 +92,12 @@ def main(argv: list[str] | None = None) -> int:
             stop.wait()             # as the router and the netem node do in a run of three processes
         netem_stop.set()
         th.join(timeout=5.0)
+        if netem.tx_in.shed:  # the lines `fleet netem` prints at its exit
+            print(f"fleet hub: netem behind real time: {netem.tx_in.shed} pose(s) shed unread", file=sys.stderr,
+                  flush=True)
+        if netem.repeats or netem.late_members:
+            print(f"fleet hub: netem: {netem.repeats} bundle(s) sent again for repeated poses, {netem.late_members} "
+                  "empty bundle(s) for poses of steps closed without their agent", file=sys.stderr, flush=True)
     finally:
         netem_stop.set()
         cm.__exit__(None, None, None)
