@@ -10,6 +10,7 @@ host clock) and reports p99 / p50 in its telemetry.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -42,8 +43,9 @@ FORMATION_FETCH_S = 5.0
 class DelayWindow:
     """Wall one-way delays (s) of one link (or any non-negative timing), the newest ``size`` of them in
     a preallocated ring, and how many in all. Quantiles are np.percentile's (linear interpolation),
-    from a partial sort of the window: 25 us for 2000 samples here, against 130 us for np.percentile
-    of a deque (three windows per telemetry message: 20 % of an agent's busy time in lockstep)."""
+    from a partial sort of the window: a p50/p99 summary of 2000 samples costs ~10 us here, against
+    130 us for np.percentile of a deque (three windows per telemetry message: 20 % of an agent's busy
+    time in lockstep)."""
 
     __slots__ = ("_buf", "_next", "count")
 
@@ -66,17 +68,18 @@ class DelayWindow:
         n = len(self)
         if n == 0:
             return ()
-        a = self._buf[:n]
-        q = np.asarray(percents, dtype=float) / 100.0
-        pos = (n - 1) * q  # numpy's virtual index for "linear", computed as numpy computes it
-        lo = np.floor(pos).astype(np.intp)
-        hi = np.minimum(lo + 1, n - 1)
-        srt = np.partition(a, np.unique(np.concatenate([lo, hi])))
-        frac = pos - lo
-        below, above = srt[lo], srt[hi]
-        # numpy's own lerp, so the figures are its figures to the last bit
-        out = np.where(frac >= 0.5, above - (above - below) * (1 - frac), below + (above - below) * frac)
-        return tuple(float(v) for v in out)
+        where = []  # numpy's "linear" method, step by step in the same float64 operations
+        for p in percents:
+            pos = (n - 1) * (p / 100.0)
+            lo = math.floor(pos)
+            where.append((lo, min(lo + 1, n - 1), pos - lo))
+        srt = np.partition(self._buf[:n], sorted({k for lo, hi, _ in where for k in (lo, hi)}))
+        out = []
+        for lo, hi, frac in where:
+            below, above = float(srt[lo]), float(srt[hi])
+            diff = above - below
+            out.append(above - diff * (1.0 - frac) if frac >= 0.5 else below + diff * frac)
+        return tuple(out)
 
     def summary(self) -> tuple[float, float, int] | None:
         """(p50 ms, p99 ms, samples so far), or None before the first sample."""

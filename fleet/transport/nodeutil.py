@@ -242,6 +242,8 @@ class LiveSet:
     def __init__(self, session, *, run: str) -> None:
         self._lock = threading.Condition()
         self._live: set[tuple[str, str]] = set()
+        self._version = 0  # + 1 at every change of _live
+        self._agents: tuple[int, frozenset[int]] = (-1, frozenset())  # (version, agents()) cached
         self.departed: list[tuple[str, str, float]] = []
         self._sub = session.liveliness().declare_subscriber(
             keys.all_liveliness(run=run), self._on_sample, history=True
@@ -259,15 +261,22 @@ class LiveSet:
                 if (role, ident) in self._live:
                     self._live.discard((role, ident))
                     self.departed.append((role, ident, time.monotonic()))
+            self._version += 1
             self._lock.notify_all()
 
     def snapshot(self) -> set[tuple[str, str]]:
         with self._lock:
             return set(self._live)
 
-    def agents(self) -> set[int]:
-        """Live agent ids (1-based)."""
-        return {int(i) for r, i in self.snapshot() if r == "agent" and i.isdigit()}
+    def agents(self) -> frozenset[int]:
+        """Live agent ids (1-based). Kept between changes: the plant and the netem node ask at every
+        step (a set built anew each time was ~7 % of the hub's busy time)."""
+        with self._lock:
+            version, cached = self._agents
+            if version != self._version:
+                cached = frozenset(int(i) for r, i in self._live if r == "agent" and i.isdigit())
+                self._agents = (self._version, cached)
+            return cached
 
     def has(self, role: str, ident: str | int = "0") -> bool:
         with self._lock:
