@@ -128,7 +128,8 @@ class AgentNode:
         self.state_key = keys.plant_state(run=self.rid, vessel=me1)
         session.declare_subscriber(self.state_key, self.state_in)
         session.declare_subscriber(keys.pose_rx(run=self.rid, vessel=me1), self.rx_in)
-        session.declare_subscriber(keys.formation(run=self.rid), self.form_in)
+        self.form_key = keys.formation(run=self.rid)  # read at every step: built once
+        session.declare_subscriber(self.form_key, self.form_in)
         self.tx_pub = declare_lockstep_publisher(session, keys.pose_tx(run=self.rid, vessel=me1))
         self.tau_pub = declare_lockstep_publisher(session, keys.control(run=self.rid, vessel=me1))
         self.tel_pub = session.declare_publisher(keys.telemetry(run=self.rid, vessel=me1))
@@ -157,7 +158,7 @@ class AgentNode:
             print(f"fleet agent {self.me + 1}: could not fetch the run's formation ({exc})", file=sys.stderr)
 
     def _formation(self) -> None:
-        payload = self.form_in.get(keys.formation(run=self.rid))
+        payload = self.form_in.get(self.form_key)
         if payload is not None:
             self._apply_formation(payload)
 
