@@ -1,6 +1,7 @@
 """Lockstep emulator speed: real-time factor and per-step cost against the raw zenoh hops.
 
-    .venv/bin/python benchmarks/bench_lockstep.py [--steps 2000] [--hop-count 1000] [--profile DIR]
+    .venv/bin/python benchmarks/bench_lockstep.py [--steps 2000] [--hop-count 1000] [--profile DIR] [--no-16]
+    .venv/bin/python benchmarks/bench_lockstep.py --pairs K
 
 For the paper's 4 vessels (4 agent processes + plant + netem + router, `fleet run`), at 100 Hz and
 at 1 kHz control, each run `--steps` lockstep steps:
@@ -195,11 +196,30 @@ def profile_run(rate: float, steps: int, outdir: Path) -> None:
         st.sort_stats("tottime").print_stats(r"(fleet|agents|plant|netem)/|Publisher|SimpleQueue|msgspec|numpy", 14)
 
 
+def layout_pairs(k: int, steps: int, tmp: Path) -> int:
+    """K pairs (three processes, then the hub) of the 4-agent run at 100 Hz: medians and ratios."""
+    three, hub, ratios = [], [], []
+    for i in range(k):
+        a = lockstep_run(100.0, steps, tmp, hub=False)["rtf"]
+        b = lockstep_run(100.0, steps, tmp, hub=True)["rtf"]
+        three.append(a)
+        hub.append(b)
+        ratios.append(b / a)
+        print(f"pair {i + 1}: three processes {a:.2f}x, hub {b:.2f}x real time (hub / three {b / a:.2f})", flush=True)
+    print(f"\n4 agents, 100 Hz, {steps} steps, {k} pairs: three processes median {statistics.median(three):.2f}x, "
+          f"hub median {statistics.median(hub):.2f}x real time; hub / three: median {statistics.median(ratios):.2f} "
+          f"({min(ratios):.2f}-{max(ratios):.2f})")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=2000, help="lockstep steps per run")
     ap.add_argument("--hop-count", type=int, default=1000)
     ap.add_argument("--profile", default=None, metavar="DIR", help="also profile every node of a 100 Hz run")
+    ap.add_argument("--pairs", type=int, default=0, metavar="K",
+                    help="instead: K pairs of 4-agent 100 Hz runs, three processes then --hub, alternated; "
+                         "each layout's median real-time factor and the median of the pairs' ratios")
     ap.add_argument("--no-16", dest="agents16", action="store_false",
                     help="skip the 16-agent ring runs (100 Hz, both layouts)")
     args = ap.parse_args()
@@ -208,6 +228,8 @@ def main() -> int:
     print(f"lockstep benchmark, 4 agents, python {sys.version.split()[0]}, {os.cpu_count()} cpus, "
           f"load average at start {la[0]:.2f} {la[1]:.2f} {la[2]:.2f}")
     tmp = Path(tempfile.mkdtemp(prefix="bench-lockstep-"))
+    if args.pairs:
+        return layout_pairs(args.pairs, args.steps, tmp)
     h = hops(args.hop_count)
     hp = hops(args.hop_count, "peer")
     four = 4 * h["oneway_p50"] / 1e3
