@@ -36,9 +36,12 @@ def _report(f, out, *extra: str) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def test_run_record_report_equals_its_json(tmp_path):
+@pytest.mark.parametrize("layout", [[], ["--hub"]], ids=["three", "hub"])
+def test_run_record_report_equals_its_json(tmp_path, layout):
+    """The recorder misses nothing with `--hub` too, where the plant and the netem node start with
+    the router, before the recorder (the plant's first step waits for the agents, started after it)."""
     f = tmp_path / "run.mcap"
-    with FleetRun([*RUN, "--t-end", "2", "--json", "--record", str(f)], tmp_path) as fr:
+    with FleetRun([*RUN, "--t-end", "2", "--json", "--record", str(f), *layout], tmp_path) as fr:
         fr.wait_ready()
         assert fr.wait() == 0, fr.diagnostics()
         own = fr.json()
