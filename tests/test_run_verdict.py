@@ -33,3 +33,18 @@ def test_status_words():
     assert run_status({**base, "diverged": True, "realtime_kept": False}, interrupted=False) == "DIVERGED"
     assert run_status({**base, "realtime_kept": False}, interrupted=True).startswith("interrupted")
 
+
+
+def test_lost_agents_are_named_and_a_run_with_none_left_is_no_control():
+    """Seen: a run whose plant lost every agent at t = 0 (its session's tokens dropped) ran to its end
+    with zero thrust everywhere, rms |e| 45.8, and said "ok"."""
+    base = {"diverged": False, "sim_s": 10.0, "wall_s": 3.0}
+    assert run_status({**base, "dead_agents": []}, interrupted=False, agents=4) == "ok"
+    assert run_status({**base, "dead_agents": [3]}, interrupted=False, agents=4) == \
+        "ok, agent 3 lost (zero thrust from then on)"
+    assert run_status({**base, "dead_agents": [4, 2]}, interrupted=False, agents=4).startswith("ok, agents 2, 4 lost")
+    every = run_status({**base, "dead_agents": [1, 2, 3, 4]}, interrupted=False, agents=4)
+    assert every.startswith("NO CONTROL (every agent lost: 1, 2, 3, 4")
+    assert run_status({**base, "dead_agents": [1, 2, 3, 4], "diverged": True}, interrupted=False,
+                      agents=4) == "DIVERGED"
+    assert run_status({**base, "dead_agents": [1]}, interrupted=True, agents=1).startswith("interrupted")

@@ -559,7 +559,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
             with np.load(result) as r:
                 write_trace(args.trace, t=r["t"], eta=r["eta"], nu=r["nu"], tau=r["tau"])
         summary = (f"{run.scenario.file.name}: {args.mode} {run.controller}/{run.case}: "
-                   f"{run_status(report, interrupted=stop.is_set())}, rms |e| {report['rms_consensus_error']}, "
+                   f"{run_status(report, interrupted=stop.is_set(), agents=run.n)}, rms |e| {report['rms_consensus_error']}, "
                    f"{report['sim_s']:.1f} s simulated in {report['wall_s']:.2f} s, {report['processes']} processes")
         print(summary, file=sys.stderr if args.json else sys.stdout)
         if args.json:
@@ -578,9 +578,11 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         stop.restore()
 
 
-def run_status(report: dict, *, interrupted: bool) -> str:
+def run_status(report: dict, *, interrupted: bool, agents: int | None = None) -> str:
     """The summary line's verdict: "interrupted" (stopped before t_end: partial metrics), else
-    "DIVERGED", "SLIPPED (...)" (realtime, the clock or the deadlines not kept) or "ok"."""
+    "DIVERGED", "SLIPPED (...)" (realtime, the clock or the deadlines not kept), "NO CONTROL (...)"
+    (every one of the run's ``agents`` lost: no vessel was controlled to the end), or "ok", which
+    names the agents lost when there are any (``dead_agents``: zero thrust from their loss on)."""
     if interrupted:
         return "interrupted (partial metrics)"
     if report["diverged"]:
@@ -588,6 +590,12 @@ def run_status(report: dict, *, interrupted: bool) -> str:
     if report.get("realtime_kept") is False:
         return (f"SLIPPED (real time not kept: {report['sim_s']:.1f} s simulated in {report['wall_s']:.1f} s, "
                 f"{100 * report.get('late_ratio', 0.0):.0f} % of the steps late)")
+    dead = sorted(report.get("dead_agents") or [])
+    names = ", ".join(map(str, dead))
+    if dead and agents is not None and len(dead) >= agents:
+        return f"NO CONTROL (every agent lost: {names}; the vessels drifted with zero thrust)"
+    if dead:
+        return f"ok, agent{'s' if len(dead) > 1 else ''} {names} lost (zero thrust from then on)"
     return "ok"
 
 
