@@ -102,7 +102,10 @@ def main(argv: list[str] | None = None) -> int:
         netem_stop.set()
         cm.__exit__(None, None, None)
     if errors:
-        print(f"fleet hub: the netem node failed: {errors[0]!r}", file=sys.stderr)
+        import traceback
+
+        print("fleet hub: the netem node failed (the plant stopped with it):\n"
+              + "".join(traceback.format_exception(errors[0])).rstrip(), file=sys.stderr)
         return 1
     return rc
 
