@@ -455,17 +455,24 @@ class PlantNode:
         return tau, vhat
 
 
+def plant_inputs(args: argparse.Namespace):
+    """(RunSpec, NodeOptions, RunInfo) of a plant's parsed command line (`fleet plant`, `fleet hub`).
+    The scenario file is read once: its text is what the run is, and what the plant tells who asks.
+    Raises ScenarioError or ValueError naming what is wrong."""
+    text = read_scenario_text(args.scenario)
+    sc = parse_scenario(text, source=str(args.scenario))
+    run = run_spec_from_args(argparse.Namespace(**{**vars(args), "scenario": sc}))
+    opts = NodeOptions.from_args(args)
+    return run, opts, run_info_of(run=run, text=text, source=str(args.scenario), opts=opts)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = node_parser("fleet plant", "The plant node: every vessel's true dynamics.")
     p.add_argument("--result", default=None, metavar="FILE.npz", help="write the recorded run here at the end")
     args = p.parse_args(argv)
     stop = StopFlag()
-    try:  # the file is read once: its text is what the run is, and what the plant tells who asks
-        text = read_scenario_text(args.scenario)
-        sc = parse_scenario(text, source=str(args.scenario))
-        run = run_spec_from_args(argparse.Namespace(**{**vars(args), "scenario": sc}))
-        opts = NodeOptions.from_args(args)
-        info = run_info_of(run=run, text=text, source=str(args.scenario), opts=opts)
+    try:
+        run, opts, info = plant_inputs(args)
     except (ScenarioError, ValueError) as exc:
         print(f"fleet plant: {exc}", file=sys.stderr)
         return 2

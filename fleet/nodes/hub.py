@@ -23,9 +23,9 @@ import argparse
 import sys
 import threading
 
-from fleet.run.nodeoptions import NodeOptions, node_parser
-from fleet.run.runspec import netem_from_args, run_info_of, run_spec_from_args
-from fleet.run.scenario import ScenarioError, parse_scenario, read_scenario_text
+from fleet.run.nodeoptions import node_parser
+from fleet.run.runspec import netem_from_args
+from fleet.run.scenario import ScenarioError
 from fleet.transport import keys
 from fleet.transport.nodeutil import StopFlag
 from fleet.transport.session import config_from_args, open_session
@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from netem.node import NetemNode
-    from plant.node import PlantNode
+    from plant.node import PlantNode, plant_inputs
 
     args = build_parser().parse_args(argv)
     if args.mode != "router":
@@ -53,12 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = StopFlag()
     try:
-        text = read_scenario_text(args.scenario)
-        sc = parse_scenario(text, source=str(args.scenario))
-        run = run_spec_from_args(argparse.Namespace(**{**vars(args), "scenario": sc}))
+        run, opts, info = plant_inputs(args)
         spec = netem_from_args(run, args.netem)
-        opts = NodeOptions.from_args(args)
-        info = run_info_of(run=run, text=text, source=str(args.scenario), opts=opts)
         config = config_from_args(args)
     except (ScenarioError, ValueError) as exc:
         print(f"fleet hub: {exc}", file=sys.stderr)
