@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_realtime import process_role  # noqa: E402
+from bench_realtime import cpu_seconds, process_role  # noqa: E402
 from helpers_proc import free_port  # noqa: E402
 
 
@@ -42,14 +42,7 @@ def roles(demo: psutil.Process) -> dict[int, tuple[str, psutil.Process]]:
 
 
 def cpu_of(procs: dict[int, tuple[str, psutil.Process]]) -> dict[int, float]:
-    out = {}
-    for pid, (_, p) in procs.items():
-        try:
-            t = p.cpu_times()
-            out[pid] = t.user + t.system
-        except psutil.Error:
-            pass
-    return out
+    return cpu_seconds({pid: p for pid, (_, p) in procs.items()})
 
 
 def one(*, settle: float, window: float) -> dict[str, float]:

@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_realtime import role_of  # noqa: E402
+from bench_realtime import cpu_seconds, role_of  # noqa: E402
 from helpers_proc import PAPER, FleetRun, ProcGroup, free_port, node_argv, wait_until, zenoh_client  # noqa: E402
 
 
@@ -85,17 +85,6 @@ class ClockWatch:
             return None
         slopes = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(s, s[1:]) if b[0] > a[0]]
         return statistics.median(slopes) * 1e3
-
-
-def cpu_seconds(procs: dict[int, psutil.Process]) -> dict[int, float]:
-    out = {}
-    for pid, p in procs.items():
-        try:
-            t = p.cpu_times()
-            out[pid] = t.user + t.system
-        except psutil.NoSuchProcess:
-            pass
-    return out
 
 
 def lockstep_run(rate: float, steps: int, tmp: Path, *, hub: bool = False, agents: int = 4) -> dict:

@@ -76,6 +76,18 @@ def role_of(cmdline: list[str]) -> str:
     return role + cmdline[cmdline.index("--id") + 1] if role == "agent" else role
 
 
+def cpu_seconds(procs: dict[int, psutil.Process]) -> dict[int, float]:
+    """User + system CPU seconds of each process so far, by pid (one that is gone is left out)."""
+    out = {}
+    for pid, p in procs.items():
+        try:
+            t = p.cpu_times()
+            out[pid] = t.user + t.system
+        except psutil.Error:
+            pass
+    return out
+
+
 def process_role(cmdline: list[str]) -> str:
     """The role of any process of a run, the agents pooled: "agent", "plant", "netem", "router",
     "record", "launcher" (``fleet run``), "demo" (``fleet demo``: the viewer) or "fork-server"."""
@@ -140,13 +152,7 @@ def run_one(n: int, t_end: float, rate: float, tmp: Path, speed: float = 1.5, re
         t_first = t_last = None
         while fr.proc.poll() is None:
             now = time.monotonic()
-            snap = {}
-            for pid, p in procs.items():
-                try:
-                    ct = p.cpu_times()
-                    snap[pid] = ct.user + ct.system
-                except psutil.NoSuchProcess:
-                    pass
+            snap = cpu_seconds(procs)
             if now - t_ready >= 1.0 and t_first is None:
                 first, t_first = snap, now
             elif t_first is not None and len(snap) == len(procs):
