@@ -227,8 +227,8 @@ def main() -> int:
     for rate in (100.0, 1000.0):  # the two layouts alternated, so the machine's drift hits both alike
         for hub in (False, True):
             results.append(lockstep_run(rate, args.steps, tmp, hub=hub))
-    for hub in (False, True):
-        if args.agents16:
+    if args.agents16:
+        for hub in (False, True):
             results.append(lockstep_run(100.0, args.steps, tmp, hub=hub, agents=16))
     h2 = hops(args.hop_count)  # again after the runs: shows the drift of the machine
     print(f"\nraw zenoh through the router (before / after the runs): one-way p50 {h['oneway_p50']:.0f} / "

@@ -468,7 +468,6 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         for name, argv in nodes:
             children.append(Child(name, argv, logdir, spawner=spawner))
         plant = children[0] if args.hub else children[-1]  # the process whose end (or result) ends the run
-        hub = bool(args.hub)
         need = {("agent", str(i + 1)) for i in range(run.n)} | {("netem", "0"), ("plant", "0")}
         deadline = time.monotonic() + args.start_timeout
         ready = False
@@ -487,7 +486,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                     print(f"fleet run: node {c.name} exited with code {c.proc.returncode}:\n{c.tail()}",
                           file=sys.stderr)
                     return 1
-            if plant.proc.poll() is not None or (hub and ready and result.exists()):
+            if plant.proc.poll() is not None or (args.hub and ready and result.exists()):
                 break  # the hub writes the result and stays up (the router) until stopped
             if not ready and need <= mon.live.snapshot():
                 ready = True

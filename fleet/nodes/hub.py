@@ -1,6 +1,6 @@
 """``fleet hub``: the run's router, plant and netem node in one process (``fleet run --hub``).
 
-    python -m fleet hub --scenario FILE --run RUN --listen tcp/127.0.0.1:PORT --result R.npz [run options]
+    python -m fleet hub SCENARIO --run RUN --listen tcp/127.0.0.1:PORT --result R.npz [run options]
 
 A lockstep step is a chain of four sequential hops (state -> agent, pose -> netem, bundle -> agent,
 tau -> plant). With the router, the plant and the netem node as three processes, each hop is two
@@ -13,8 +13,9 @@ the plant in the main thread, the netem node in a thread. They declare their own
 When ready it prints ``router listening on ENDPOINT`` (flushed), as `fleet.transport.router` does,
 then runs the plant to its end. The end of the run is the plant's result file (``--result``): the
 process stays up after it, routing and carrying poses as a separate router and netem node would,
-until SIGTERM or SIGINT. It exits at once, non-zero, if the plant fails or the netem node raises. What holds in lockstep holds
-unchanged (the same messages, the same order at each node): the result equals the engine's.
+until SIGTERM or SIGINT. It exits at once, non-zero, if the plant fails or the netem node raises.
+What holds in lockstep holds unchanged (the same messages, the same order at each node): the
+result equals the engine's.
 """
 
 from __future__ import annotations
@@ -76,7 +77,10 @@ def main(argv: list[str] | None = None) -> int:
         def netem_body() -> None:
             try:
                 netem.start()
-                netem.run_lockstep() if netem.mode == "lockstep" else netem.run_realtime()
+                if netem.mode == "lockstep":
+                    netem.run_lockstep()
+                else:
+                    netem.run_realtime()
             except BaseException as exc:  # reported by the main thread, which then stops
                 errors.append(exc)
                 stop.set()
