@@ -258,7 +258,10 @@ class AgentNode:
 
     def start(self) -> bool:
         self.warm_up()
-        ok = wait_matching([self.tx_pub, self.tau_pub], timeout=self.opts.start_timeout, stop=self.stop)
+        # in a hub's lockstep run nobody in the loop reads the pose (the hub's netem node takes it from
+        # the plant, fleet.nodes.hub): it still goes out, for whoever listens (a recorder, a viewer)
+        pubs = [self.tau_pub] if self.opts.hub and self.mode == "lockstep" else [self.tx_pub, self.tau_pub]
+        ok = wait_matching(pubs, timeout=self.opts.start_timeout, stop=self.stop)
         self._fetch_formation()
         self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="agent", ident=self.me + 1))
         return ok
@@ -318,9 +321,7 @@ class AgentNode:
             if st is None:
                 break
             k = st.step
-            pose = wire.encode(wire.Pose(
-                src=self.me + 1, step=k, t=st.t, seq=k, eta=st.eta_meas, nu=st.nu_meas, wall=time.time(),
-                plant_wall=st.wall))
+            pose = wire.encode(wire.pose_of(st, wall=time.time()))
             self._sent_pose = (k, pose)
             if not self.lose.take("pose", k):
                 self.tx_pub.put(pose)
@@ -395,6 +396,9 @@ class AgentNode:
 def main(argv: list[str] | None = None) -> int:
     p = node_parser("fleet agent", "One vessel's controller (estimator + consensus backstepping + shunting).")
     p.add_argument("--id", type=int, required=True, help="vessel id, 1-based")
+    p.add_argument("--hub", action="store_true",
+                   help="the run's plant and netem node are one process (fleet hub): in lockstep it takes this "
+                        "agent's pose from the plant, so no pose subscriber is waited for (the pose still goes out)")
     args = p.parse_args(argv)
     stop = StopFlag()
     try:

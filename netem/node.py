@@ -52,10 +52,14 @@ INGRESS_LIMIT = 1000
 
 
 class NetemNode:
-    def __init__(self, session, run, opts: NodeOptions, stop: StopFlag, spec) -> None:
-        """``run``: the `RunSpec`; ``opts``: the node's options; ``spec``: the fleet's link model."""
+    def __init__(self, session, run, opts: NodeOptions, stop: StopFlag, spec, *, poses_in_process: bool = False) -> None:
+        """``run``: the `RunSpec`; ``opts``: the node's options; ``spec``: the fleet's link model.
+        ``poses_in_process`` (lockstep, in a hub beside the plant): the agents' poses, and the true
+        positions, come from the plant in this process (`take_states`), not from the agents' tx
+        keys, which this node then does not read."""
         self.s, self.run, self.opts, self.stop = session, run, opts, stop
         self.rid, self.mode = opts.run, opts.time_mode
+        self.poses_in_process = poses_in_process and self.mode == "lockstep"
         self.n = run.n
         self.bus = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed,
                            positions=run.scenario.eta0[:, :3])
@@ -70,7 +74,8 @@ class NetemNode:
         self.cfg_in = wire.FifoInbox()
         self.tx_dec = wire.Decoder(wire.Pose)
         self.cfg_dec = wire.Decoder(wire.NetemConfig)
-        session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="tx"), self.tx_in)
+        if not self.poses_in_process:
+            session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="tx"), self.tx_in)
         session.declare_subscriber(keys.netem_config(run=self.rid), self.cfg_in)
         self.live = LiveSet(session, run=self.rid)
         # lockstep membership: an agent whose token went away is waited for again only from the step
@@ -153,7 +158,22 @@ class NetemNode:
 
     def _subscribe_states(self) -> None:
         if self.state_sub is None:
-            self.state_sub = self.s.declare_subscriber(keys.all_vessels(run=self.rid, leaf="state"), self.state_in)
+            if self.poses_in_process:  # the plant hands them over (take_states): nothing to declare
+                self.state_sub = True
+            else:
+                self.state_sub = self.s.declare_subscriber(keys.all_vessels(run=self.rid, leaf="state"), self.state_in)
+
+    def take_states(self, states: list[wire.VesselState]) -> None:
+        """(the plant's thread, ``poses_in_process``) The VesselStates of a step the plant has just
+        published, or sent again: each served agent's pose of that step, ``wire.pose_of`` its state,
+        exactly what the agent sends on its tx key (which this node then does not read), and the
+        true positions. An agent's pose is its vessel's measurement: taking it here skips the two
+        network legs (agent -> this process, and back as its bundle) without changing a message."""
+        wall = time.time()
+        for st in states:
+            self.state_in.put("", st)  # positions first: the poses wake this node's loop
+        for st in states:
+            self.tx_in.put("", wire.pose_of(st, wall=wall))
 
     def _makes_acoustic(self, text: str) -> bool:
         """Would the live update ``text`` make a link acoustic (while none is now)?"""
@@ -200,9 +220,9 @@ class NetemNode:
     def _drain_states(self, *, lockstep: bool) -> None:
         """True positions from the plant's states: by step (lockstep) or the newest (realtime)."""
         for _, payload in self.state_in.drain(limit=None if lockstep else INGRESS_LIMIT):
-            st = self.state_dec.decode(payload)
-            if st is None or not 1 <= st.vessel <= self.n:
-                continue
+            st = payload if isinstance(payload, wire.VesselState) else self.state_dec.decode(payload)
+            if st is None or not 1 <= st.vessel <= self.n or self.state_sub is None:
+                continue  # (in process, states come whether or not an acoustic link wants them)
             pos = (st.eta[0], st.eta[1], st.eta[2])
             if lockstep:
                 if st.step >= self.k:
@@ -267,7 +287,7 @@ class NetemNode:
             item = self.tx_in.get(timeout=0.05)
             items = ([item] if item is not None else []) + self.tx_in.drain()
             for _, payload in items:
-                p = self.tx_dec.decode(payload)
+                p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
                 if p is None or not 1 <= p.src <= self.n:
                     continue
                 if p.step >= self.k:

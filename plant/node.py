@@ -18,6 +18,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -83,6 +84,10 @@ class PlantNode:
         self.latest_tau = np.zeros((n, 6))
         self.tau_step = np.full(n, -1)
         self.sent_states: dict[int, bytes] = {}  # this step's VesselState payloads, by vessel index
+        # a hub in lockstep (fleet.nodes.hub): called with each step's served VesselStates (and again
+        # with those sent again), to hand the netem node their agents' poses in process
+        self.state_sink: Callable[[list[wire.VesselState]], None] | None = None
+        self._sent_msgs: dict[int, wire.VesselState] = {}
         self.resent = 0  # lockstep: states sent again after RESEND_S without the agent's tau
         self.lose = lose_once_from_env(role="plant")
         self.late_taus = 0
@@ -269,17 +274,22 @@ class PlantNode:
     def publish_states(self, k: int, t: float, meas: np.ndarray) -> None:
         wall = time.time()
         self.sent_states.clear()
+        self._sent_msgs.clear()
         for i in range(self.n):
             if i in self.dead or i in self.out:
                 continue
-            payload = wire.encode(wire.VesselState(
+            msg = wire.VesselState(
                 vessel=i + 1, step=k, t=t, eta=wire.vec(self.x[i, :6]), nu=wire.vec(self.x[i, 6:]),
                 eta_meas=wire.vec(meas[i, :6]), nu_meas=wire.vec(meas[i, 6:]), paused=self.paused, wall=wall,
-            ))
+            )
+            payload = wire.encode(msg)
             self.sent_states[i] = payload
+            self._sent_msgs[i] = msg
             if self.lose.take(f"state{i + 1}", k):
                 continue
             self.pubs[i].put(payload)
+        if self.state_sink is not None:
+            self.state_sink(list(self._sent_msgs.values()))
 
     def wait_start(self) -> bool:
         n = self.n
@@ -422,11 +432,15 @@ class PlantNode:
             print(f"fleet plant: no tau of step {k} from agent(s) {[i + 1 for i in missing]} after {RESEND_S:.0f} s: "
                   "their state sent again (a message lost, or a node starved of CPU; repeats are counted)",
                   file=sys.stderr, flush=True)
+        again = []
         for i in missing:
             payload = self.sent_states.get(i)
             if payload is not None:  # none: taken back (rejoined) after this step's states went out
                 self.pubs[i].put(payload)
                 self.resent += 1
+                again.append(self._sent_msgs[i])
+        if again and self.state_sink is not None:
+            self.state_sink(again)  # the pose again, as the agent repeats it: its bundle may be what was lost
 
     def _collect_lockstep(self, k: int):
         n = self.n

@@ -417,7 +417,8 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
         # lease past, drops its link and reconnects: its token flaps just as the plant takes it back)
         lease = ["--lease-ms", str(LOCKSTEP_LEASE_MS)] if args.mode == "lockstep" else []
         conn = ["--connect", endpoint, *auth, *_tls_argv(args, router=False)]
-        agents = [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn) for i in range(run.n)]
+        hub = ["--hub"] if args.hub else []
+        agents = [(f"agent{i + 1}", py + ["agent", "--id", str(i + 1)] + common + conn + hub) for i in range(run.n)]
         if args.hub:  # one process: router + plant + netem (common holds the lockstep lease)
             routers = [("hub", py + ["hub"] + common + ["--mode", "router", "--listen", endpoint, *auth,
                                                          *_tls_argv(args, router=True), "--result", str(result)])]

@@ -71,8 +71,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         s.liveliness().declare_token(keys.liveliness(run=opts.run, role="router", ident=0))
         print(f"router listening on {' '.join(args.listen)}", flush=True)
-        netem = NetemNode(s, run, opts, netem_stop, spec)
+        netem = NetemNode(s, run, opts, netem_stop, spec, poses_in_process=opts.time_mode == "lockstep")
         plant = PlantNode(s, run, opts, stop, info=info)
+        if netem.poses_in_process:
+            plant.state_sink = netem.take_states
 
         def netem_body() -> None:
             try:

@@ -39,6 +39,9 @@ class NodeOptions:
     """an agent's vessel id, 1-based (0: not an agent)"""
     result: str | None = None
     """the plant's --result FILE.npz (None: none written)"""
+    hub: bool = False
+    """an agent's --hub: the run's plant and netem node are one process (`fleet hub`), whose netem
+    node takes the agents' lockstep poses from the plant in process (no pose subscriber to wait for)"""
 
     def __post_init__(self) -> None:
         if self.time_mode not in ("lockstep", "realtime"):
@@ -56,7 +59,7 @@ class NodeOptions:
                    telemetry_hz=float(args.telemetry_hz), start_timeout=float(args.start_timeout),
                    netem=getattr(args, "netem", None), stale=getattr(args, "stale", None),
                    faults=tuple(getattr(args, "fault", None) or ()), ident=int(getattr(args, "id", 0) or 0),
-                   result=getattr(args, "result", None))
+                   result=getattr(args, "result", None), hub=bool(getattr(args, "hub", False)))
 
 
 def node_parser(prog: str, description: str) -> argparse.ArgumentParser:

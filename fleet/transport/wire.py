@@ -58,6 +58,7 @@ __all__ = [
     "Msg",
     "VesselState",
     "Pose",
+    "pose_of",
     "PoseBundle",
     "Control",
     "Telemetry",
@@ -143,6 +144,16 @@ class Pose(Msg, frozen=True, kw_only=True):
     NTP/PTP-synchronised machines)"""
     plant_wall: NonNegFinite = 0.0
     """the plant's wall stamp (VesselState.wall) of the state this pose was measured from"""
+
+
+def pose_of(state: VesselState, *, wall: float) -> Pose:
+    """The Pose an agent sends for ``state``, its vessel's sample: its measurement (``eta_meas``,
+    ``nu_meas``), stamped with the sender's wall clock ``wall`` (time.time(), s). The one
+    definition of what an agent tells its neighbours: the agent node builds its pose with it, and
+    so does a hub's plant when it hands the netem node the poses of its step in process
+    (`fleet.nodes.hub`): the two are the same message by construction."""
+    return Pose(src=state.vessel, step=state.step, t=state.t, seq=state.step, eta=state.eta_meas, nu=state.nu_meas,
+                wall=wall, plant_wall=max(0.0, state.wall))
 
 
 class PoseBundle(Msg, frozen=True, kw_only=True):
