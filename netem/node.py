@@ -82,7 +82,8 @@ class NetemNode:
         # the plant announces (wire.Membership), matched by its departure count
         self.members_in = wire.FifoInbox()
         self.members_dec = wire.Decoder(wire.Membership)
-        session.declare_subscriber(keys.membership(run=self.rid), self.members_in)
+        if not self.poses_in_process:  # in process, the plant's served agents are each step's members
+            session.declare_subscriber(keys.membership(run=self.rid), self.members_in)
         self._seen_departures = 0
         self.departure_count = [0] * self.n
         self.announced: dict[int, tuple[int, int]] = {}  # agent index -> (departure count, from step)
@@ -163,17 +164,25 @@ class NetemNode:
             else:
                 self.state_sub = self.s.declare_subscriber(keys.all_vessels(run=self.rid, leaf="state"), self.state_in)
 
-    def take_states(self, states: list[wire.VesselState]) -> None:
-        """(the plant's thread, ``poses_in_process``) The VesselStates of a step the plant has just
-        published, or sent again: each served agent's pose of that step, ``wire.pose_of`` its state,
-        exactly what the agent sends on its tx key (which this node then does not read), and the
-        true positions. An agent's pose is its vessel's measurement: taking it here skips the two
-        network legs (agent -> this process, and back as its bundle) without changing a message."""
+    def take_states(self, step: int, states: list[wire.VesselState], *, again: bool = False) -> None:
+        """(the plant's thread, ``poses_in_process``) The VesselStates of step ``step`` the plant has
+        just published (every agent it serves at that step, maybe none), or sent again (``again``:
+        some of them, their tau has not come). Each is its agent's pose of that step, ``wire.pose_of``
+        its state: exactly what the agent sends on its tx key, which this node then does not read.
+        An agent's pose is its vessel's measurement: taking it here skips two network legs (agent ->
+        this process, and back as its bundle) without changing a message. The agents served are the
+        step's members (the plant decides who is in, as its Membership messages tell a netem node of
+        its own); a pose sent again is a repeat (its agent's bundle is sent again, as for a repeated
+        pose)."""
         wall = time.time()
         for st in states:
             self.state_in.put("", st)  # positions first: the poses wake this node's loop
-        for st in states:
-            self.tx_in.put("", wire.pose_of(st, wall=wall))
+        poses = [wire.pose_of(st, wall=wall) for st in states]
+        if again:
+            for p in poses:
+                self.tx_in.put("", p)
+        else:
+            self.tx_in.put("", (step, poses))
 
     def _makes_acoustic(self, text: str) -> bool:
         """Would the live update ``text`` make a link acoustic (while none is now)?"""
@@ -283,10 +292,16 @@ class NetemNode:
     def run_lockstep(self) -> int:
         h = self.run.h
         held: dict[int, dict[int, wire.Pose]] = {}
+        served: dict[int, set[int]] = {}  # poses_in_process: step -> the agents the plant served at it
         while not self.stop:
             item = self.tx_in.get(timeout=0.05)
             items = ([item] if item is not None else []) + self.tx_in.drain()
             for _, payload in items:
+                if isinstance(payload, tuple):  # in process (take_states): a step, its served agents' poses
+                    step, poses = payload
+                    served[step] = {p.src - 1 for p in poses}
+                    held[step] = {p.src - 1: p for p in poses}
+                    continue
                 p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
                 if p is None or not 1 <= p.src <= self.n:
                     continue
@@ -300,10 +315,15 @@ class NetemNode:
                     self._late_member(p.src - 1, p.step)
             self._drain_states(lockstep=True)
             while not self.stop:
-                live = self._members(self.k)
                 got = held.get(self.k, {})
-                if not live or not live <= set(got):
-                    break
+                if self.poses_in_process:
+                    if self.k not in served:
+                        break
+                    live = served.pop(self.k)  # maybe none: every agent lost, the plant steps on
+                else:
+                    live = self._members(self.k)
+                    if not live or not live <= set(got):
+                        break
                 have = self.state_sub is not None and live <= set(self.states.get(self.k, {}))
                 if self.state_sub is not None and not have:
                     self._drain_states(lockstep=True)  # the plant published them before the agents answered
@@ -322,7 +342,7 @@ class NetemNode:
                     self.bus.publish(src=src, t=p.t, payload=(np.asarray(p.eta), np.asarray(p.nu), p))
                 for dst in sorted(live):
                     self._bundle(dst, self.k, t)
-                del held[self.k]
+                held.pop(self.k, None)
                 self.k += 1
                 if self.k == self.run.steps:
                     self._stats(force=True)

@@ -86,7 +86,7 @@ class PlantNode:
         self.sent_states: dict[int, bytes] = {}  # this step's VesselState payloads, by vessel index
         # a hub in lockstep (fleet.nodes.hub): called with each step's served VesselStates (and again
         # with those sent again), to hand the netem node their agents' poses in process
-        self.state_sink: Callable[[list[wire.VesselState]], None] | None = None
+        self.state_sink: Callable[..., None] | None = None  # (step, states, *, again)
         self._sent_msgs: dict[int, wire.VesselState] = {}
         self.resent = 0  # lockstep: states sent again after RESEND_S without the agent's tau
         self.lose = lose_once_from_env(role="plant")
@@ -278,18 +278,18 @@ class PlantNode:
         for i in range(self.n):
             if i in self.dead or i in self.out:
                 continue
-            msg = wire.VesselState(
+            self._sent_msgs[i] = wire.VesselState(
                 vessel=i + 1, step=k, t=t, eta=wire.vec(self.x[i, :6]), nu=wire.vec(self.x[i, 6:]),
                 eta_meas=wire.vec(meas[i, :6]), nu_meas=wire.vec(meas[i, 6:]), paused=self.paused, wall=wall,
             )
+        if self.state_sink is not None:
+            self.state_sink(k, list(self._sent_msgs.values()))
+        for i, msg in self._sent_msgs.items():
             payload = wire.encode(msg)
             self.sent_states[i] = payload
-            self._sent_msgs[i] = msg
             if self.lose.take(f"state{i + 1}", k):
                 continue
             self.pubs[i].put(payload)
-        if self.state_sink is not None:
-            self.state_sink(list(self._sent_msgs.values()))
 
     def wait_start(self) -> bool:
         n = self.n
@@ -440,7 +440,7 @@ class PlantNode:
                 self.resent += 1
                 again.append(self._sent_msgs[i])
         if again and self.state_sink is not None:
-            self.state_sink(again)  # the pose again, as the agent repeats it: its bundle may be what was lost
+            self.state_sink(k, again, again=True)  # the pose again, as the agent repeats it: its bundle may be what was lost
 
     def _collect_lockstep(self, k: int):
         n = self.n

@@ -103,10 +103,13 @@ class Watch:
             return list(self.state.get(vessel, []))
 
 
-def test_sigkill_agent_mid_run(tmp_path):
+@pytest.mark.parametrize("layout", [[], ["--hub"]], ids=["three", "hub"])
+def test_sigkill_agent_mid_run(tmp_path, layout):
+    """SIGKILL of agent 3 in lockstep: its token goes and the barrier moves on without it within 1 s
+    (with the hub, the plant's served agents are the netem node's members: the same bound)."""
     t_end, rate = 8.0, 100
     args = [str(PAPER), "--t-end", str(t_end), "--control-rate", str(rate), "--seed", "7", "--json",
-            "--trace", str(tmp_path / "run.npz")]
+            "--trace", str(tmp_path / "run.npz"), *layout]
     with fleet_run(args, tmp_path, tag="kill") as fr:
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s:
@@ -301,8 +304,9 @@ def _new_pid(fr, words: tuple[str, ...], old: int) -> int | None:
         return None
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
+@pytest.mark.parametrize(("mode", "layout"), [("lockstep", []), ("realtime", []), ("lockstep", ["--hub"])],
+                         ids=["lockstep", "realtime", "lockstep-hub"])
+def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode, layout):
     """`--restart on-failure`: SIGKILL of agent 3 mid-run; the launcher starts it again (fresh
     estimator), it rejoins at the plant's next step (lockstep: announced to the netem node), its
     vessel is controlled again and the fleet's consensus error falls back (measured here, realtime:
@@ -311,7 +315,7 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
     restarted agent from its first sample: it asks the plant for the run's newest one at start."""
     rate = 100
     args = [str(PAPER), "--mode", mode, "--control-rate", str(rate), "--forever", "--t-end", "120",
-            "--restart", "on-failure", "--json", "--allow-slip", "--trace", str(tmp_path / "rt.npz")]
+            "--restart", "on-failure", "--json", "--allow-slip", "--trace", str(tmp_path / "rt.npz"), *layout]
     if mode == "lockstep":
         args += ["--pace", "1"]  # the restart takes seconds of wall time: keep the sim near it
     with fleet_run(args, tmp_path, tag="restart") as fr:
@@ -364,7 +368,8 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
 RESTART_AT_5 = '\n[[faults]]\nat = 5.0\nnode = "agent3"\naction = "restart"\ndown = 1.0\n'
 
 
-def test_scheduled_restart_lockstep_equals_engine(tmp_path):
+@pytest.mark.parametrize("layout", [[], ["--hub"]], ids=["three", "hub"])
+def test_scheduled_restart_lockstep_equals_engine(tmp_path, layout):
     """Issue 10: agent 3 killed at 5 s of a 30 s lockstep run and restarted (a ``restart`` fault,
     down 1 s). The plant owns the schedule: from sample 500 it serves agent 3 no state and its vessel
     no thrust, whenever the launcher's SIGKILL lands; it holds sample 600 until the new process's
@@ -380,7 +385,7 @@ def test_scheduled_restart_lockstep_equals_engine(tmp_path):
     fleet_sim([scen, *common, "--trace", tmp_path / "sim.npz"], timeout=300)
     # the fleet gets the same schedule from the command line (--fault, passed on to every node)
     rc, fr = run_to_end([str(PAPER), *common, "--fault", "5 agent3 restart down=1", "--json", "--trace",
-                         str(tmp_path / "run.npz")], tmp_path, tag="sched-restart")
+                         str(tmp_path / "run.npz"), *layout], tmp_path, tag="sched-restart")
     assert rc == 0, fr.diagnostics()
     rep = fr.json()
     assert [(r["node"], r["exit_code"]) for r in rep["restarts"]] == [("agent3", -signal.SIGKILL)], rep["restarts"]

@@ -278,11 +278,13 @@ def test_garbage_is_dropped_and_result_unchanged(runs, tmp_path):
         assert "Traceback" not in text, f"{log.name}:\n{text[-3000:]}"
 
 
-def test_lost_messages_are_sent_again_and_the_run_is_unchanged(runs, tmp_path):
+@pytest.mark.parametrize("layout", ["three", "hub"])
+def test_lost_messages_are_sent_again_and_the_run_is_unchanged(runs, tmp_path, layout):
     """One lockstep message of each kind left out, as a session its router dropped loses it
     (FLEET_LOSE_ONCE): a state, a pose, a bundle and a tau. Without the repeat protocol the barrier
     waits for good; with it each costs about plant.node.RESEND_S and the trace equals a clean run's
-    bit for bit (a repeat is answered with what was sent, never computed again)."""
+    bit for bit (a repeat is answered with what was sent, never computed again). With the hub no
+    pose is in the loop (its netem node takes them from the plant): a state, a bundle and a tau."""
     import os
 
     from fleet.transport.nodeutil import LOSE_ONCE_ENV
@@ -291,7 +293,11 @@ def test_lost_messages_are_sent_again_and_the_run_is_unchanged(runs, tmp_path):
     args = BASE + CASES["netem"]
     clean, _, _ = runs("netem", args)
     env = dict(os.environ)
-    env[LOSE_ONCE_ENV] = "plant:state2@5,agent3:pose@40,netem:bundle1@80,agent4:tau@120"
+    if layout == "hub":
+        env[LOSE_ONCE_ENV] = "plant:state2@5,netem:bundle1@80,agent4:tau@120"
+        args = args + ["--hub"]
+    else:
+        env[LOSE_ONCE_ENV] = "plant:state2@5,agent3:pose@40,netem:bundle1@80,agent4:tau@120"
     with fleet_run([str(PAPER), *args, "--json", "--keep-logs", "--trace", str(tmp_path / "lossy.npz")], tmp_path,
                    tag="ls-lose", env=env) as fr:
         fr.wait_ready()
@@ -300,7 +306,7 @@ def test_lost_messages_are_sent_again_and_the_run_is_unchanged(runs, tmp_path):
     diff = trace_diff(clean, tmp_path / "lossy.npz")
     assert max(diff.values()) == 0.0, f"a repeated message changed the result: {diff}"
     with np.load(fr.logdir() / "result.npz") as r:
-        assert int(r["resent"]) >= 4, int(r["resent"])  # one repeat at least per lost message
+        assert int(r["resent"]) >= (3 if layout == "hub" else 4), int(r["resent"])  # one at least per lost message
     assert "sent again" in fr.stderr() or any("sent again" in p.read_text() for p in fr.logdir().glob("*.log"))
     assert fr.json()["dead_agents"] == []
 
