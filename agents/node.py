@@ -126,7 +126,11 @@ class AgentNode:
         self.form_dec = wire.Decoder(wire.Formation)
         me1 = i + 1
         self.state_key = keys.plant_state(run=self.rid, vessel=me1)
-        session.declare_subscriber(self.state_key, self.state_in)
+        # a hub's lockstep run: each bundle carries this vessel's state (wire.PoseBundle.state), one
+        # message per step; the plant's own key is for the viewer and the recorder
+        self.hub_lockstep = opts.hub and self.mode == "lockstep"
+        if not self.hub_lockstep:
+            session.declare_subscriber(self.state_key, self.state_in)
         session.declare_subscriber(keys.pose_rx(run=self.rid, vessel=me1), self.rx_in)
         self.form_key = keys.formation(run=self.rid)  # read at every step: built once
         session.declare_subscriber(self.form_key, self.form_in)
@@ -314,7 +318,42 @@ class AgentNode:
                 return b
         return None
 
+    def run_lockstep_hub(self) -> int:
+        """Lockstep with the hub (``--hub``): the input of step k is one bundle, which carries this
+        vessel's state. A bundle of a step already answered is the plant asking again (its tau, or
+        this bundle, was lost): answered with the tau sent, never computed again. A bundle of a later
+        step than expected (taken back after a loss) is answered as it comes."""
+        k = 0
+        me1 = self.me + 1
+        while not self.stop:
+            item = self.rx_in.get(timeout=0.05)
+            if item is None:
+                continue
+            b = self.rx_dec.decode(item[1])
+            if b is None or b.dst != me1 or b.state is None or b.state.vessel != me1 or b.state.step != b.step:
+                continue
+            if b.step < k:
+                if self._sent_tau is not None and b.step == self._sent_tau[0]:
+                    self.tau_pub.put(self._sent_tau[1])
+                    self.repeats += 1
+                continue
+            st = b.state
+            k = st.step
+            if st.wall > 0:
+                self.state_delay.add(time.time() - st.wall)
+            pose = wire.encode(wire.pose_of(st, wall=time.time()))  # for who listens: the hub has it
+            self._sent_pose = (k, pose)
+            if not self.lose.take("pose", k):
+                self.tx_pub.put(pose)
+            self._bundle(b)
+            self._formation()
+            self._control(st)
+            k += 1
+        return 0
+
     def run_lockstep(self) -> int:
+        if self.hub_lockstep:
+            return self.run_lockstep_hub()
         k = 0
         while not self.stop:
             st = self._next_state(k)

@@ -60,6 +60,8 @@ class NetemNode:
         self.s, self.run, self.opts, self.stop = session, run, opts, stop
         self.rid, self.mode = opts.run, opts.time_mode
         self.poses_in_process = poses_in_process and self.mode == "lockstep"
+        # poses_in_process: step -> agent index -> its VesselState, carried in its bundle (one message)
+        self.step_states: dict[int, dict[int, wire.VesselState]] = {}
         self.n = run.n
         self.bus = LinkBus(spec=spec, n=run.n, adjacency=run.scenario.adjacency, seed=run.seed,
                            positions=run.scenario.eta0[:, :3])
@@ -182,7 +184,7 @@ class NetemNode:
             for p in poses:
                 self.tx_in.put("", p)
         else:
-            self.tx_in.put("", (step, poses))
+            self.tx_in.put("", (step, poses, states))
 
     def _makes_acoustic(self, text: str) -> bool:
         """Would the live update ``text`` make a link acoustic (while none is now)?"""
@@ -267,7 +269,8 @@ class NetemNode:
 
     def _bundle(self, dst: int, step: int, t: float) -> None:
         poses = tuple(d.payload[2] for d in self.bus.deliver(dst=dst, t=t))
-        payload = wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses))
+        state = self.step_states.get(step, {}).get(dst) if self.poses_in_process else None
+        payload = wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses, state=state))
         self.sent_bundles[dst] = (step, payload)
         if self.lose.take(f"bundle{dst + 1}", step):
             return
@@ -298,9 +301,10 @@ class NetemNode:
             items = ([item] if item is not None else []) + self.tx_in.drain()
             for _, payload in items:
                 if isinstance(payload, tuple):  # in process (take_states): a step, its served agents' poses
-                    step, poses = payload
+                    step, poses, states = payload
                     served[step] = {p.src - 1 for p in poses}
                     held[step] = {p.src - 1: p for p in poses}
+                    self.step_states[step] = {st.vessel - 1: st for st in states}
                     continue
                 p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
                 if p is None or not 1 <= p.src <= self.n:
@@ -343,6 +347,7 @@ class NetemNode:
                 for dst in sorted(live):
                     self._bundle(dst, self.k, t)
                 held.pop(self.k, None)
+                self.step_states.pop(self.k, None)
                 self.k += 1
                 if self.k == self.run.steps:
                     self._stats(force=True)

@@ -299,7 +299,12 @@ class PlantNode:
             missing = sorted(need - self.live.snapshot())
             print(f"fleet plant: nodes not live after {self.opts.start_timeout:.0f} s: {missing}", file=sys.stderr)
             return False
-        return wait_matching(self.pubs, timeout=10.0, stop=self.stop)
+        if self.state_sink is not None:  # a hub's lockstep: the agents take their states from their bundles
+            return True
+        if not wait_matching(self.pubs, timeout=10.0, stop=self.stop):
+            print("fleet plant: no subscriber of the vessels' states after 10 s", file=sys.stderr)
+            return False
+        return True
 
     def warm_up(self) -> None:
         """Call the compiled steps once (numba loads its cache on the first call) before going live."""

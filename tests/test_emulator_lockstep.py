@@ -283,8 +283,9 @@ def test_lost_messages_are_sent_again_and_the_run_is_unchanged(runs, tmp_path, l
     """One lockstep message of each kind left out, as a session its router dropped loses it
     (FLEET_LOSE_ONCE): a state, a pose, a bundle and a tau. Without the repeat protocol the barrier
     waits for good; with it each costs about plant.node.RESEND_S and the trace equals a clean run's
-    bit for bit (a repeat is answered with what was sent, never computed again). With the hub no
-    pose is in the loop (its netem node takes them from the plant): a state, a bundle and a tau."""
+    bit for bit (a repeat is answered with what was sent, never computed again). With the hub an
+    agent's one input of a step is its bundle, which carries its state, and no pose is in the loop
+    (the hub's netem node takes them from the plant): two bundles and a tau."""
     import os
 
     from fleet.transport.nodeutil import LOSE_ONCE_ENV
@@ -294,7 +295,7 @@ def test_lost_messages_are_sent_again_and_the_run_is_unchanged(runs, tmp_path, l
     clean, _, _ = runs("netem", args)
     env = dict(os.environ)
     if layout == "hub":
-        env[LOSE_ONCE_ENV] = "plant:state2@5,netem:bundle1@80,agent4:tau@120"
+        env[LOSE_ONCE_ENV] = "netem:bundle2@5,netem:bundle1@80,agent4:tau@120"
         args = args + ["--hub"]
     else:
         env[LOSE_ONCE_ENV] = "plant:state2@5,agent3:pose@40,netem:bundle1@80,agent4:tau@120"

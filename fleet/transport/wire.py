@@ -166,6 +166,10 @@ class PoseBundle(Msg, frozen=True, kw_only=True):
     step: Step
     t: Finite
     poses: tuple[Pose, ...] = ()
+    state: VesselState | None = None
+    """a hub's lockstep bundle (`fleet.nodes.hub`): also the VesselState of ``dst`` at ``step``, the
+    same message the plant publishes on ``keys.plant_state``, so that an agent's one input of a step
+    is one message (None: from a netem node of its own, whose agents read the plant's key)"""
 
 
 class Control(Msg, frozen=True, kw_only=True):
