@@ -47,6 +47,9 @@ EXIT_SLIPPED = 3
 
 #: children that are a router (a fresh interpreter whose first stdout line says where it listens)
 ROUTER_NAMES = ("router", "hub")
+#: telemetry samples the launcher's monitor keeps between two polls (50 ms apart): 4 agents at 8x real
+#: time send ~35 in that time, 64 agents at 20 Hz ~65
+TELEMETRY_RING = 4096
 
 
 class Child:
@@ -201,17 +204,19 @@ class Monitor:
 
     def __init__(self, endpoint: str, run: str, *, auth_file: str | None = None, tls: dict | None = None) -> None:
         from fleet.transport import keys, wire
-        from fleet.transport.session import make_config, open_session
+        from fleet.transport.session import NewestSubscription, make_config, open_session
 
         self.wire = wire
         self._cm = open_session(make_config(mode="client", connect=[endpoint], auth_file=auth_file, **(tls or {})))
         self.s = self._cm.__enter__()
         self.clock = wire.LatestInbox()
         self.stats = wire.LatestInbox()
-        self.tel = wire.LatestInbox()
         self.s.declare_subscriber(keys.clock(run=run), self.clock)
         self.s.declare_subscriber(keys.link_stats(run=run), self.stats)
-        self.s.declare_subscriber(keys.all_vessels(run=run, leaf="telemetry"), self.tel)
+        # telemetry is the busiest stream here (every agent at --telemetry-hz: sim Hz in lockstep, so
+        # ~170 Hz an agent at 8x real time); only the newest of each is read, at each poll: kept in
+        # zenoh's ring, not by a Python callback per message
+        self.tel = NewestSubscription(self.s, keys.all_vessels(run=run, leaf="telemetry"), capacity=TELEMETRY_RING)
         self.last_clock = None
         self.last_stats = None
         self.telemetry: dict[int, object] = {}

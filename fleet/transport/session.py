@@ -51,6 +51,7 @@ __all__ = [
     "open_session",
     "ManagedSession",
     "declare_lockstep_publisher",
+    "NewestSubscription",
     "wait_matching",
     "alive_tokens",
     "wait_tokens",
@@ -497,6 +498,25 @@ def open_session(config: zenoh.Config) -> Iterator[ManagedSession]:
         yield session
     finally:
         session.close()
+
+
+class NewestSubscription:
+    """The newest payload of every key a subscriber hears, kept in zenoh's own ring
+    (``zenoh.handlers.RingChannel``): no Python runs per message, unlike a callback handler
+    (a thread wake-up and the GIL for each sample). For a reader that only wants the latest
+    values now and then (a status line, a summary at the end) of a frequent stream. ``capacity``
+    samples are kept between two `take` calls, oldest dropped first: make it larger than the
+    number of keys times the samples each gets between calls, or a key's newest may be lost."""
+
+    def __init__(self, session: Any, key: str, *, capacity: int) -> None:
+        self.sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+
+    def take(self) -> dict[str, bytes]:
+        """Every key heard since the last call, with its newest payload (drains the ring)."""
+        out: dict[str, bytes] = {}
+        while (sample := self.sub.try_recv()) is not None:
+            out[str(sample.key_expr)] = sample.payload.to_bytes()
+        return out
 
 
 def declare_lockstep_publisher(
