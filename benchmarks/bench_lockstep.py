@@ -15,8 +15,10 @@ processes through a Python router (benchmarks/bench_zenoh_hops.measure). A locks
 sequential hops (state -> agent, pose -> netem, bundle -> agent, tau -> plant), each one
 client -> router -> client; the target is step <= 1.5 x (4 x one-way hop), and >= 10x real time at
 100 Hz. Each run twice: the router, plant and netem node as three processes (the default), and
-with `fleet run --hub` (one process: each hop one leg, agent <-> hub; its floor is 4 x the raw
-one-leg hop, measured peer to peer). Then (unless --no-16) a 16-vessel ring at 100 Hz in both
+with `fleet run --hub` (one process; its netem node takes the poses from the plant in process and
+each bundle carries its agent's state, so a step is two sequential one-leg hops, bundle -> agent and
+tau -> hub: its floor is 2 x the raw one-leg hop, measured peer to peer; 4 x is printed beside it,
+the design's four hops at one leg each). Then (unless --no-16) a 16-vessel ring at 100 Hz in both
 layouts (target >= 3x real time). With --profile DIR, one more 100 Hz run with every node under cProfile (DIR/<node>.prof,
 top functions printed).
 """
@@ -223,6 +225,7 @@ def main() -> int:
     hp = hops(args.hop_count, "peer")
     four = 4 * h["oneway_p50"] / 1e3
     four_leg = 4 * hp["oneway_p50"] / 1e3
+    two_leg = 2 * hp["oneway_p50"] / 1e3
     results = []
     for rate in (100.0, 1000.0):  # the two layouts alternated, so the machine's drift hits both alike
         for hub in (False, True):
@@ -235,7 +238,7 @@ def main() -> int:
           f"{h2['oneway_p50']:.0f} us, round trip p50 {h['rtt_p50']:.0f} / {h2['rtt_p50']:.0f} us; "
           f"4 one-way hops = {four:.3f} ms")
     print(f"raw zenoh, one leg (peer to peer, as agent <-> hub): one-way p50 {hp['oneway_p50']:.0f} us, round trip "
-          f"p50 {hp['rtt_p50']:.0f} us; 4 one-leg hops = {four_leg:.3f} ms")
+          f"p50 {hp['rtt_p50']:.0f} us; 2 one-leg hops = {two_leg:.3f} ms, 4 = {four_leg:.3f} ms")
     for r in results:
         tot_cpu = sum(r["cpu"].values())
         cpu_txt = ", ".join(f"{k} {v / r['steps'] * 1e3:.2f}" for k, v in sorted(r["cpu"].items()))
@@ -246,9 +249,13 @@ def main() -> int:
               f"wall {r['wall_s']:.2f} s -> RTF {r['rtf']:.2f}x (target {target})")
         print(f"         per step {r['step_ms']:.3f} ms (wall_s/steps); steady {steady if steady is None else round(steady, 3)} ms "
               f"(clock slope after 1 s sim)")
-        floor, what = (four_leg, "one-leg hop") if r["hub"] else (four, "one-way hop through the router")
-        print(f"         step / (4 x {what}) = {r['step_ms'] / floor:.2f} "
-              f"(steady {steady / floor if steady else float('nan'):.2f}; target <= 1.5)")
+        if r["hub"]:
+            print(f"         step / (2 x one-leg hop, the hub's chain) = {r['step_ms'] / two_leg:.2f} "
+                  f"(steady {steady / two_leg if steady else float('nan'):.2f}; target <= 1.5); "
+                  f"/ (4 x one-leg hop) = {r['step_ms'] / four_leg:.2f}")
+        else:
+            print(f"         step / (4 x one-way hop through the router) = {r['step_ms'] / four:.2f} "
+                  f"(steady {steady / four if steady else float('nan'):.2f}; target <= 1.5)")
         print(f"         CPU ms per step, whole run after ready: total {tot_cpu / r['steps'] * 1e3:.2f} ({cpu_txt})")
         cs = r["cpu_steady"]
         print(f"         CPU ms per step, steady state: total {sum(cs.values()) * 1e3:.2f} ("
