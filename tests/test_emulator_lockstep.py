@@ -126,6 +126,63 @@ def test_the_hub_runs_the_same_steps_as_three_processes(runs, tmp_path, name):
     assert hub["dead_agents"] == [] and hub["rms_consensus_error"] == three["rms_consensus_error"]
 
 
+def test_an_agents_hub_bundle_carries_only_its_state_and_its_links_deliveries(tmp_path):
+    """With the hub an agent's one input of a step is its bundle, which carries its vessel's state:
+    the transport batches, the controller's view does not widen. Watched from outside for agent 2
+    of the paper's chain (in-neighbours 1 and 3), with delay + loss on the links: every bundle to 2
+    holds vessel 2's state, exactly the VesselState the plant publishes for it at that step, and
+    poses of its in-neighbours only, each equal to the plant's published measurement of its source
+    at the pose's step (what that agent would send: `wire.pose_of`); nothing of vessel 4."""
+    from fleet.transport import keys, wire
+    from helpers_proc import zenoh_client
+
+    args = [str(PAPER), "--t-end", "20", "--control-rate", "100", "--seed", "7", "--case", "noise", "--netem",
+            NETEM, "--hub", "--pace", "4"]
+    bundles: list[bytes] = []
+    states: dict[tuple[int, int], bytes] = {}  # (vessel, step) -> the plant's VesselState payload
+    lock = threading.Lock()
+    with fleet_run(args, tmp_path, tag="ls-hub-view") as fr:
+        fr.wait_ready()
+        with zenoh_client(fr.endpoint) as s:
+            dec_st = wire.Decoder(wire.VesselState)
+
+            def on_state(sample) -> None:
+                payload = sample.payload.to_bytes()
+                st = dec_st.decode(payload)
+                if st is not None:
+                    with lock:
+                        states[(st.vessel, st.step)] = payload
+
+            def on_rx(sample) -> None:
+                with lock:
+                    bundles.append(sample.payload.to_bytes())
+
+            s.declare_subscriber(keys.all_vessels(run=fr.run_id, leaf="state"), on_state)
+            s.declare_subscriber(keys.pose_rx(run=fr.run_id, vessel=2), on_rx)
+            wait_until(lambda: len(bundles) >= 300, timeout=run_deadline(5.0), what="300 bundles to agent 2")
+            fr.proc.terminate()
+            fr.wait(timeout=60)
+    dec = wire.Decoder(wire.PoseBundle)
+    with lock:
+        got = [dec.decode(b) for b in bundles]
+        plant = dict(states)
+    assert all(b is not None for b in got) and len(got) >= 300
+    srcs = set()
+    checked = 0
+    for b in got:
+        assert b.dst == 2 and b.state is not None and b.state.vessel == 2 and b.state.step == b.step
+        if (2, b.step) in plant:
+            assert wire.encode(b.state) == plant[(2, b.step)], f"step {b.step}: not the plant's state of vessel 2"
+            checked += 1
+        for p in b.poses:
+            srcs.add(p.src)
+            assert p.src in (1, 3), f"step {b.step}: a pose of vessel {p.src} reached agent 2"
+            if (p.src, p.step) in plant:
+                st = wire.Decoder(wire.VesselState).decode(plant[(p.src, p.step)])
+                assert (p.eta, p.nu) == (st.eta_meas, st.nu_meas), f"pose of {p.src} at {p.step}: not its measurement"
+    assert srcs == {1, 3} and checked >= 250, (srcs, checked)
+
+
 def test_lockstep_equals_engine_1khz(tmp_path):
     """The paper's own rate: 1 kHz control for 1 s (1000 barrier steps)."""
     args = ["--t-end", "1", "--control-rate", "1000", "--seed", "7", "--case", "nominal"]

@@ -267,7 +267,33 @@ def test_wrong_length_theta_and_nested_pose():
     raw[idx] = raw[idx][:23]
     _decode_bad(Decoder(Telemetry), _enc(raw), "schema")
     raw = _raw(SAMPLES[2])  # bundle: damage the nested pose's eta
-    raw[-1][0][6] = [0.0] * 5
+    raw[1 + list(PoseBundle.__struct_fields__).index("poses")][0][6] = [0.0] * 5
+    _decode_bad(Decoder(PoseBundle), _enc(raw), "schema")
+
+
+def test_pose_of_is_the_measurement_of_the_state():
+    """wire.pose_of: what an agent sends for a state (and what a hub's netem node makes from it)."""
+    st = SAMPLES[0]
+    p = wire.pose_of(st, wall=12.5)
+    assert (p.src, p.step, p.t, p.seq) == (st.vessel, st.step, st.t, st.step)
+    assert (p.eta, p.nu) == (st.eta_meas, st.nu_meas) and (p.eta, p.nu) != (st.eta, st.nu)
+    assert p.wall == 12.5 and p.plant_wall == st.wall
+    assert Decoder(Pose).decode(wire.encode(p)) == p
+
+
+def test_a_hub_bundle_carries_a_valid_state_or_is_refused():
+    """A hub's bundle (PoseBundle.state) round-trips; a NaN in its nested state, or a state of
+    another type, drops the whole bundle (strict decoding reaches nested messages)."""
+    st = SAMPLES[0]  # VesselState
+    b = PoseBundle(dst=st.vessel, step=st.step, t=st.t, poses=SAMPLES[2].poses, state=st)
+    assert Decoder(PoseBundle).decode(wire.encode(b)) == b
+    raw = _raw(b)
+    at = 1 + list(PoseBundle.__struct_fields__).index("state")
+    eta = 1 + list(VesselState.__struct_fields__).index("eta")
+    raw[at][eta] = [math.nan] + [0.0] * 5
+    _decode_bad(Decoder(PoseBundle), _enc(raw), "nonfinite")
+    raw = _raw(b)
+    raw[at] = _raw(SAMPLES[4])  # a Control where the state goes
     _decode_bad(Decoder(PoseBundle), _enc(raw), "schema")
 
 
@@ -295,7 +321,7 @@ def test_nonfinite_is_refused(msg, field, bad):
 
 def test_nonfinite_nested_and_in_dicts():
     raw = _raw(SAMPLES[2])
-    raw[-1][1][7][2] = math.nan  # second pose, nu[2]
+    raw[1 + list(PoseBundle.__struct_fields__).index("poses")][1][7][2] = math.nan  # second pose, nu[2]
     _decode_bad(Decoder(PoseBundle), _enc(raw), "nonfinite")
     raw = _raw(SAMPLES[5])
     idx = 1 + list(Telemetry.__struct_fields__).index("neighbour_ages")
