@@ -262,9 +262,9 @@ class AgentNode:
 
     def start(self) -> bool:
         self.warm_up()
-        # in a hub's lockstep run nobody in the loop reads the pose (the hub's netem node takes it from
-        # the plant, fleet.nodes.hub): it still goes out, for whoever listens (a recorder, a viewer)
-        pubs = [self.tau_pub] if self.opts.hub and self.mode == "lockstep" else [self.tx_pub, self.tau_pub]
+        # with the hub nobody in the loop reads the pose (its netem node takes it from the plant,
+        # fleet.nodes.hub): it still goes out, for whoever listens (a recorder, a viewer)
+        pubs = [self.tau_pub] if self.opts.hub else [self.tx_pub, self.tau_pub]
         ok = wait_matching(pubs, timeout=self.opts.start_timeout, stop=self.stop)
         self._fetch_formation()
         self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="agent", ident=self.me + 1))
@@ -405,9 +405,7 @@ class AgentNode:
             last_t = now
             self.ticks += 1
             last_step = st.step
-            self.tx_pub.put(wire.encode(wire.Pose(
-                src=self.me + 1, step=st.step, t=st.t, seq=st.step, eta=st.eta_meas, nu=st.nu_meas,
-                wall=time.time(), plant_wall=st.wall)))
+            self.tx_pub.put(wire.encode(wire.pose_of(st, wall=time.time())))
             self._await_neighbours(st.t, deadline=now + FRESH_WAIT * h)
             self._formation()
             self._control(st)
@@ -436,8 +434,9 @@ def main(argv: list[str] | None = None) -> int:
     p = node_parser("fleet agent", "One vessel's controller (estimator + consensus backstepping + shunting).")
     p.add_argument("--id", type=int, required=True, help="vessel id, 1-based")
     p.add_argument("--hub", action="store_true",
-                   help="the run's plant and netem node are one process (fleet hub): in lockstep it takes this "
-                        "agent's pose from the plant, so no pose subscriber is waited for (the pose still goes out)")
+                   help="the run's plant and netem node are one process (fleet hub), which takes this agent's pose "
+                        "from the plant: no pose subscriber is waited for (the pose still goes out); in lockstep "
+                        "each bundle carries this vessel's state")
     args = p.parse_args(argv)
     stop = StopFlag()
     try:

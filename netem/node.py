@@ -54,12 +54,12 @@ INGRESS_LIMIT = 1000
 class NetemNode:
     def __init__(self, session, run, opts: NodeOptions, stop: StopFlag, spec, *, poses_in_process: bool = False) -> None:
         """``run``: the `RunSpec`; ``opts``: the node's options; ``spec``: the fleet's link model.
-        ``poses_in_process`` (lockstep, in a hub beside the plant): the agents' poses, and the true
-        positions, come from the plant in this process (`take_states`), not from the agents' tx
-        keys, which this node then does not read."""
+        ``poses_in_process`` (in a hub, beside the plant): the agents' poses, and the true positions,
+        come from the plant in this process (`take_states`), not from the agents' tx keys, which
+        this node then does not read."""
         self.s, self.run, self.opts, self.stop = session, run, opts, stop
         self.rid, self.mode = opts.run, opts.time_mode
-        self.poses_in_process = poses_in_process and self.mode == "lockstep"
+        self.poses_in_process = poses_in_process
         # poses_in_process: step -> agent index -> its VesselState, carried in its bundle (one message)
         self.step_states: dict[int, dict[int, wire.VesselState]] = {}
         self.n = run.n
@@ -171,16 +171,18 @@ class NetemNode:
         just published (every agent it serves at that step, maybe none), or sent again (``again``:
         some of them, their tau has not come). Each is its agent's pose of that step, ``wire.pose_of``
         its state: exactly what the agent sends on its tx key, which this node then does not read.
-        An agent's pose is its vessel's measurement: taking it here skips two network legs (agent ->
-        this process, and back as its bundle) without changing a message. The agents served are the
-        step's members (the plant decides who is in, as its Membership messages tell a netem node of
-        its own); a pose sent again is a repeat (its agent's bundle is sent again, as for a repeated
-        pose)."""
+        An agent's pose is its vessel's measurement: taking it here skips a network leg (agent ->
+        this process) without changing a message. In lockstep the agents served are the step's
+        members (the plant decides who is in, as its Membership messages tell a netem node of its
+        own), and a pose sent again is a repeat (its agent's bundle is sent again, as for a repeated
+        pose). In realtime the poses enter the links at the wall time of the hand-over: the
+        vessel's measurement goes out when it is made, as long as the plant serves the vessel."""
         wall = time.time()
-        for st in states:
-            self.state_in.put("", st)  # positions first: the poses wake this node's loop
+        if self.mode == "lockstep" or self.state_sub is not None:  # (realtime reads them only if acoustic)
+            for st in states:
+                self.state_in.put("", st)  # positions first: the poses wake this node's loop
         poses = [wire.pose_of(st, wall=wall) for st in states]
-        if again:
+        if again or self.mode != "lockstep":
             for p in poses:
                 self.tx_in.put("", p)
         else:
@@ -385,7 +387,7 @@ class NetemNode:
                 self._drain_states(lockstep=False)
                 self.bus.set_positions(positions=self.positions)
             for _, payload in items:
-                p = self.tx_dec.decode(payload)
+                p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
                 if p is not None and 1 <= p.src <= self.n:
                     self.k = max(self.k, p.step)
                     self._faults_due(sim_t=self.k * self.run.h, bus_t=now)

@@ -84,7 +84,7 @@ class PlantNode:
         self.latest_tau = np.zeros((n, 6))
         self.tau_step = np.full(n, -1)
         self.sent_states: dict[int, bytes] = {}  # this step's VesselState payloads, by vessel index
-        # a hub in lockstep (fleet.nodes.hub): called with each step's served VesselStates (and again
+        # a hub (fleet.nodes.hub): called with each step's served VesselStates (and, in lockstep, again
         # with those sent again), to hand the netem node their agents' poses in process
         self.state_sink: Callable[..., None] | None = None  # (step, states, *, again)
         self._sent_msgs: dict[int, wire.VesselState] = {}
@@ -299,7 +299,7 @@ class PlantNode:
             missing = sorted(need - self.live.snapshot())
             print(f"fleet plant: nodes not live after {self.opts.start_timeout:.0f} s: {missing}", file=sys.stderr)
             return False
-        if self.state_sink is not None:  # a hub's lockstep: the agents take their states from their bundles
+        if self.state_sink is not None and self.mode == "lockstep":  # a hub's: each bundle carries its state
             return True
         if not wait_matching(self.pubs, timeout=10.0, stop=self.stop):
             print("fleet plant: no subscriber of the vessels' states after 10 s", file=sys.stderr)

@@ -54,9 +54,9 @@ def true_error_norm(scenario_path: Path, trace: dict) -> tuple[np.ndarray, np.nd
     return t, np.linalg.norm(e.reshape(len(t), -1), axis=1)
 
 
-def _realtime(scenario: Path, tmp: Path, tag: str) -> dict:
+def _realtime(scenario: Path, tmp: Path, tag: str, extra: tuple[str, ...] = ()) -> dict:
     load0 = os.getloadavg()[0]
-    rc, fr = run_to_end([str(scenario), *ARGS, "--trace", str(tmp / "rt.npz")], tmp, tag=tag)
+    rc, fr = run_to_end([str(scenario), *ARGS, *extra, "--trace", str(tmp / "rt.npz")], tmp, tag=tag)
     assert rc == 0, fr.diagnostics()
     tr = load_trace(tmp / "rt.npz")
     t, en = true_error_norm(scenario, tr)
@@ -73,9 +73,12 @@ def _realtime(scenario: Path, tmp: Path, tag: str) -> dict:
     return out
 
 
-@pytest.fixture(scope="module")
-def paper_rt(tmp_path_factory):
-    return _realtime(PAPER, tmp_path_factory.mktemp("rt-paper"), "rt-paper")
+@pytest.fixture(scope="module", params=["three", "hub"])
+def paper_rt(tmp_path_factory, request):
+    """The paper's realtime run: the router, plant and netem node as three processes, and with the
+    hub (one process, whose netem node takes the agents' poses from the plant: `fleet demo`'s layout)."""
+    extra = ("--hub",) if request.param == "hub" else ()
+    return _realtime(PAPER, tmp_path_factory.mktemp(f"rt-paper-{request.param}"), f"rt-paper-{request.param}", extra)
 
 
 #: a run that missed more than this fraction of its states while the machine was oversubscribed

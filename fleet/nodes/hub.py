@@ -71,10 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         s.liveliness().declare_token(keys.liveliness(run=opts.run, role="router", ident=0))
         print(f"router listening on {' '.join(args.listen)}", flush=True)
-        netem = NetemNode(s, run, opts, netem_stop, spec, poses_in_process=opts.time_mode == "lockstep")
+        netem = NetemNode(s, run, opts, netem_stop, spec, poses_in_process=True)
         plant = PlantNode(s, run, opts, stop, info=info)
-        if netem.poses_in_process:
-            plant.state_sink = netem.take_states
+        plant.state_sink = netem.take_states  # the agents' poses, in process (NetemNode.take_states)
 
         def netem_body() -> None:
             try:

@@ -41,7 +41,8 @@ class NodeOptions:
     """the plant's --result FILE.npz (None: none written)"""
     hub: bool = False
     """an agent's --hub: the run's plant and netem node are one process (`fleet hub`), whose netem
-    node takes the agents' lockstep poses from the plant in process (no pose subscriber to wait for)"""
+    node takes the agents' poses from the plant in process (no pose subscriber to wait for; in
+    lockstep each bundle carries the agent's state)"""
 
     def __post_init__(self) -> None:
         if self.time_mode not in ("lockstep", "realtime"):
