@@ -335,6 +335,8 @@ class NetemNode:
                     self._drain_states(lockstep=True)  # the plant published them before the agents answered
                     have = live <= set(self.states.get(self.k, {}))
                     if not have and not self._give_up_waiting_for_states():
+                        if self.poses_in_process:
+                            served[self.k] = live  # still this step's members when it closes
                         break
                 self.state_wait_since = None
                 t = self.k * h
