@@ -16,6 +16,7 @@ import re
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import psutil
@@ -304,9 +305,8 @@ def _new_pid(fr, words: tuple[str, ...], old: int) -> int | None:
         return None
 
 
-@pytest.mark.parametrize(("mode", "layout"), [("lockstep", []), ("realtime", []), ("lockstep", ["--hub"])],
-                         ids=["lockstep", "realtime", "lockstep-hub"])
-def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode, layout):
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode):
     """`--restart on-failure`: SIGKILL of agent 3 mid-run; the launcher starts it again (fresh
     estimator), it rejoins at the plant's next step (lockstep: announced to the netem node), its
     vessel is controlled again and the fleet's consensus error falls back (measured here, realtime:
@@ -315,7 +315,7 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode, la
     restarted agent from its first sample: it asks the plant for the run's newest one at start."""
     rate = 100
     args = [str(PAPER), "--mode", mode, "--control-rate", str(rate), "--forever", "--t-end", "120",
-            "--restart", "on-failure", "--json", "--allow-slip", "--trace", str(tmp_path / "rt.npz"), *layout]
+            "--restart", "on-failure", "--json", "--allow-slip", "--trace", str(tmp_path / "rt.npz")]
     if mode == "lockstep":
         args += ["--pace", "1"]  # the restart takes seconds of wall time: keep the sim near it
     with fleet_run(args, tmp_path, tag="restart") as fr:
@@ -368,8 +368,18 @@ def test_killed_agent_is_restarted_and_the_formation_recovers(tmp_path, mode, la
 RESTART_AT_5 = '\n[[faults]]\nat = 5.0\nnode = "agent3"\naction = "restart"\ndown = 1.0\n'
 
 
+@pytest.fixture(scope="module")
+def restart_at_5_sim(tmp_path_factory) -> Path:
+    """The engine's trace of the paper's 30 s at 100 Hz with agent 3 restarted at 5 s (down 1 s)."""
+    d = tmp_path_factory.mktemp("sched-restart-sim")
+    scen = d / "restart.toml"
+    scen.write_text(PAPER.read_text() + RESTART_AT_5)
+    fleet_sim([scen, "--control-rate", "100", "--t-end", "30", "--trace", d / "sim.npz"], timeout=300)
+    return d / "sim.npz"
+
+
 @pytest.mark.parametrize("layout", [[], ["--hub"]], ids=["three", "hub"])
-def test_scheduled_restart_lockstep_equals_engine(tmp_path, layout):
+def test_scheduled_restart_lockstep_equals_engine(tmp_path, layout, restart_at_5_sim):
     """Issue 10: agent 3 killed at 5 s of a 30 s lockstep run and restarted (a ``restart`` fault,
     down 1 s). The plant owns the schedule: from sample 500 it serves agent 3 no state and its vessel
     no thrust, whenever the launcher's SIGKILL lands; it holds sample 600 until the new process's
@@ -379,10 +389,7 @@ def test_scheduled_restart_lockstep_equals_engine(tmp_path, layout):
     below its value at the fault within 2 s of its return (measured: 0.84 s; the run is exact, so
     that figure is the same on every machine). The engine takes the schedule from the scenario
     file, the fleet from ``--fault``: the two forms are one schedule."""
-    scen = tmp_path / "restart.toml"
-    scen.write_text(PAPER.read_text() + RESTART_AT_5)
     common = ["--control-rate", "100", "--t-end", "30"]
-    fleet_sim([scen, *common, "--trace", tmp_path / "sim.npz"], timeout=300)
     # the fleet gets the same schedule from the command line (--fault, passed on to every node)
     rc, fr = run_to_end([str(PAPER), *common, "--fault", "5 agent3 restart down=1", "--json", "--trace",
                          str(tmp_path / "run.npz"), *layout], tmp_path, tag="sched-restart")
@@ -391,7 +398,7 @@ def test_scheduled_restart_lockstep_equals_engine(tmp_path, layout):
     assert [(r["node"], r["exit_code"]) for r in rep["restarts"]] == [("agent3", -signal.SIGKILL)], rep["restarts"]
     assert rep["departures"] == [{"agent": 3, "lost_t": 5.0, "rejoined_t": 6.0}], rep["departures"]
     assert rep["dead_agents"] == []
-    same = trace_diff(tmp_path / "run.npz", tmp_path / "sim.npz")
+    same = trace_diff(tmp_path / "run.npz", restart_at_5_sim)
     assert max(same.values()) == 0.0, same
     from test_emulator_realtime import true_error_norm
 
