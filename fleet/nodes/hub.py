@@ -2,20 +2,29 @@
 
     python -m fleet hub SCENARIO --run RUN --listen tcp/127.0.0.1:PORT --result R.npz [run options]
 
-A lockstep step is a chain of four sequential hops (state -> agent, pose -> netem, bundle -> agent,
-tau -> plant). With the router, the plant and the netem node as three processes, each hop is two
-network legs (client -> router -> client). Here the plant and the netem node are the router's own
-session: every hop is one leg (agent <-> this process), and the router forwards nothing of theirs.
+A lockstep step of three processes is a chain of four sequential hops (state -> agent, pose ->
+netem, bundle -> agent, tau -> plant), each two network legs (client -> router -> client). Here the
+plant and the netem node are the router's own session: every hop is one leg (agent <-> this process),
+and the router forwards nothing of theirs.
 The nodes are the same classes (`plant.node.PlantNode`, `netem.node.NetemNode`), on one session:
 the plant in the main thread, the netem node in a thread. They declare their own liveliness tokens
-(plant/0, netem/0, and router/0 as the router does). The agents stay one process each.
+(plant/0, netem/0, and router/0 as the router does). The agents stay one process each, started with
+``--hub``.
+
+One process buys more than the legs: an agent's pose is its vessel's measurement (`wire.pose_of`),
+so the plant hands the netem node each step's states in process (`NetemNode.take_states`) and the
+netem node makes the poses itself instead of reading the agents' tx keys. In lockstep each bundle
+then carries its agent's state (`wire.PoseBundle.state`): a step is two legs, bundle -> agent and
+tau -> hub, and the agents the plant serves at a step are its members. In realtime the poses enter
+the links when the plant publishes. The agents' poses and the plant's states still go out, for the
+viewer and the recorder.
 
 When ready it prints ``router listening on ENDPOINT`` (flushed), as `fleet.transport.router` does,
 then runs the plant to its end. The end of the run is the plant's result file (``--result``): the
-process stays up after it, routing and carrying poses as a separate router and netem node would,
+process stays up after it, routing, as a separate router and netem node would,
 until SIGTERM or SIGINT. It exits at once, non-zero, if the plant fails or the netem node raises.
-What holds in lockstep holds unchanged (the same messages, the same order at each node): the
-result equals the engine's.
+What holds in lockstep holds unchanged: the result equals the engine's, and the three processes'
+bit for bit (tests/test_emulator_lockstep.py).
 """
 
 from __future__ import annotations
