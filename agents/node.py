@@ -318,6 +318,13 @@ class AgentNode:
                 return b
         return None
 
+    def _send_pose(self, st: wire.VesselState) -> None:
+        """Lockstep: this sample's pose out, kept (step, payload) for the repeat protocol."""
+        pose = wire.encode(wire.pose_of(st, wall=time.time()))
+        self._sent_pose = (st.step, pose)
+        if not self.lose.take("pose", st.step):
+            self.tx_pub.put(pose)
+
     def run_lockstep_hub(self) -> int:
         """Lockstep with the hub (``--hub``): the input of step k is one bundle, which carries this
         vessel's state. A bundle of a step already answered is the plant asking again (its tau, or
@@ -341,10 +348,7 @@ class AgentNode:
             k = st.step
             if st.wall > 0:
                 self.state_delay.add(time.time() - st.wall)
-            pose = wire.encode(wire.pose_of(st, wall=time.time()))  # for who listens: the hub has it
-            self._sent_pose = (k, pose)
-            if not self.lose.take("pose", k):
-                self.tx_pub.put(pose)
+            self._send_pose(st)  # for who listens: the hub has it
             self._bundle(b)
             self._formation()
             self._control(st)
@@ -360,10 +364,7 @@ class AgentNode:
             if st is None:
                 break
             k = st.step
-            pose = wire.encode(wire.pose_of(st, wall=time.time()))
-            self._sent_pose = (k, pose)
-            if not self.lose.take("pose", k):
-                self.tx_pub.put(pose)
+            self._send_pose(st)
             b = self._next_bundle(k)
             if b is None:
                 if self._ahead is not None:

@@ -178,15 +178,15 @@ class NetemNode:
         pose). In realtime the poses enter the links at the wall time of the hand-over: the
         vessel's measurement goes out when it is made, as long as the plant serves the vessel."""
         wall = time.time()
-        if self.mode == "lockstep" or self.state_sub is not None:  # (realtime reads them only if acoustic)
-            for st in states:
-                self.state_in.put("", st)  # positions first: the poses wake this node's loop
         poses = [wire.pose_of(st, wall=wall) for st in states]
-        if again or self.mode != "lockstep":
-            for p in poses:
-                self.tx_in.put("", p)
-        else:
+        if self.mode == "lockstep" and not again:  # the step whole: poses, members and positions
             self.tx_in.put("", (step, poses, states))
+            return
+        if self.mode == "realtime" and self.state_sub is not None:  # the newest positions (acoustic)
+            for st in states:
+                self.state_in.put("", st)
+        for p in poses:
+            self.tx_in.put("", p)
 
     def _makes_acoustic(self, text: str) -> bool:
         """Would the live update ``text`` make a link acoustic (while none is now)?"""
@@ -234,8 +234,8 @@ class NetemNode:
         """True positions from the plant's states: by step (lockstep) or the newest (realtime)."""
         for _, payload in self.state_in.drain(limit=None if lockstep else INGRESS_LIMIT):
             st = payload if isinstance(payload, wire.VesselState) else self.state_dec.decode(payload)
-            if st is None or not 1 <= st.vessel <= self.n or self.state_sub is None:
-                continue  # (in process, states come whether or not an acoustic link wants them)
+            if st is None or not 1 <= st.vessel <= self.n:
+                continue
             pos = (st.eta[0], st.eta[1], st.eta[2])
             if lockstep:
                 if st.step >= self.k:
@@ -307,6 +307,8 @@ class NetemNode:
                     served[step] = {p.src - 1 for p in poses}
                     held[step] = {p.src - 1: p for p in poses}
                     self.step_states[step] = {st.vessel - 1: st for st in states}
+                    if self.state_sub is not None and step >= self.k:  # true positions (acoustic links)
+                        self.states[step] = {st.vessel - 1: (st.eta[0], st.eta[1], st.eta[2]) for st in states}
                     continue
                 p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
                 if p is None or not 1 <= p.src <= self.n:

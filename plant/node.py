@@ -83,11 +83,10 @@ class PlantNode:
         self.pending: dict[int, dict[int, wire.Control]] = {}
         self.latest_tau = np.zeros((n, 6))
         self.tau_step = np.full(n, -1)
-        self.sent_states: dict[int, bytes] = {}  # this step's VesselState payloads, by vessel index
+        self.sent_states: dict[int, wire.VesselState] = {}  # this step's VesselStates, by vessel index
         # a hub (fleet.nodes.hub): called with each step's served VesselStates (and, in lockstep, again
         # with those sent again), to hand the netem node their agents' poses in process
         self.state_sink: Callable[..., None] | None = None  # (step, states, *, again)
-        self._sent_msgs: dict[int, wire.VesselState] = {}
         self.resent = 0  # lockstep: states sent again after RESEND_S without the agent's tau
         self.lose = lose_once_from_env(role="plant")
         self.late_taus = 0
@@ -274,22 +273,19 @@ class PlantNode:
     def publish_states(self, k: int, t: float, meas: np.ndarray) -> None:
         wall = time.time()
         self.sent_states.clear()
-        self._sent_msgs.clear()
         for i in range(self.n):
             if i in self.dead or i in self.out:
                 continue
-            self._sent_msgs[i] = wire.VesselState(
+            self.sent_states[i] = wire.VesselState(
                 vessel=i + 1, step=k, t=t, eta=wire.vec(self.x[i, :6]), nu=wire.vec(self.x[i, 6:]),
                 eta_meas=wire.vec(meas[i, :6]), nu_meas=wire.vec(meas[i, 6:]), paused=self.paused, wall=wall,
             )
         if self.state_sink is not None:
-            self.state_sink(k, list(self._sent_msgs.values()))
-        for i, msg in self._sent_msgs.items():
-            payload = wire.encode(msg)
-            self.sent_states[i] = payload
+            self.state_sink(k, list(self.sent_states.values()))
+        for i, msg in self.sent_states.items():
             if self.lose.take(f"state{i + 1}", k):
                 continue
-            self.pubs[i].put(payload)
+            self.pubs[i].put(wire.encode(msg))
 
     def wait_start(self) -> bool:
         n = self.n
@@ -439,11 +435,11 @@ class PlantNode:
                   file=sys.stderr, flush=True)
         again = []
         for i in missing:
-            payload = self.sent_states.get(i)
-            if payload is not None:  # none: taken back (rejoined) after this step's states went out
-                self.pubs[i].put(payload)
+            msg = self.sent_states.get(i)
+            if msg is not None:  # none: taken back (rejoined) after this step's states went out
+                self.pubs[i].put(wire.encode(msg))  # the same bytes: encoding is deterministic
                 self.resent += 1
-                again.append(self._sent_msgs[i])
+                again.append(msg)
         if again and self.state_sink is not None:
             self.state_sink(k, again, again=True)  # the pose again, as the agent repeats it: its bundle may be what was lost
 
