@@ -393,13 +393,17 @@ def test_garbage_counted_for_plant_and_netem(tmp_path):
 
 
 def test_two_runs_at_once(runs, tmp_path):
-    """Two launchers at once (own run ids, own routers): each equals its own `fleet sim`."""
+    """Two launchers at once (own run ids, own routers): each equals its own `fleet sim`. Each is
+    paced to 0.5x real time (6 s of wall time after its start; the result is the same), so that
+    the two overlap however differently their starts take on a loaded machine (seen: an unpaced
+    run done in ~1 s, before the other's start was over, with one core busy)."""
     a_args = BASE + CASES["disturbance"]
     b_args = BASE + CASES["netem"]
     _, _, a_sim = runs("disturbance", a_args)
     _, _, b_sim = runs("netem", b_args)
-    a = FleetRun([str(PAPER), *a_args, "--json", "--trace", str(tmp_path / "a.npz")], tmp_path, tag="two-a")
-    b = FleetRun([str(PAPER), *b_args, "--json", "--trace", str(tmp_path / "b.npz")], tmp_path, tag="two-b")
+    paced = ["--pace", "0.5"]
+    a = FleetRun([str(PAPER), *a_args, *paced, "--json", "--trace", str(tmp_path / "a.npz")], tmp_path, tag="two-a")
+    b = FleetRun([str(PAPER), *b_args, *paced, "--json", "--trace", str(tmp_path / "b.npz")], tmp_path, tag="two-b")
     try:
         a.start()
         b.start()
