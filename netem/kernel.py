@@ -100,6 +100,9 @@ class LinkKernel:
         self.s[S_TAIL] = -math.inf
         self.s[S_STATE] = 1.0
         self.size_bytes = int(size_bytes)
+        self._work = np.zeros(1, np.int64)  # _send_run's scratch (it allocates nothing: see there)
+        self._s0 = np.empty(self.s.shape[0])
+        self._used0 = np.empty((len(_STREAMS), 2), np.int64)
         self._loss_kind = _LOSS_NONE
         self.spec = spec
         self.set_spec(spec)
@@ -165,7 +168,22 @@ class LinkKernel:
         """Send one message at every ``t = k h`` (s), k = k0..k1-1, writing index k of the outputs:
         arr0/arr1 (float64, s) the original's and the duplicate's arrival (inf: none or lost),
         flags (int8) and loss_state (int8, see ``loss_state_name``)."""
-        _send_run(self.p, self.s, self.ub, self.nb, self.cnt, self.gens, k0, k1, h, arr0, arr1, flags, loss_state)
+        block = self.ub.shape[1] // 2
+        k = int(k0)
+        while k < k1:  # the compiled sends stop where a stream runs dry; its block is drawn here
+            k, code = _send_run(self.p, self.s, self.ub, self.nb, self.cnt, self._work, self._s0, self._used0, k,
+                                int(k1), h, arr0, arr1, flags, loss_state)
+            if code < 0:
+                continue
+            st, cnt = code // 2, self.cnt
+            if code % 2 == 0:
+                pos = cnt[st, 1] % self.ub.shape[1]
+                self.ub[st, pos:pos + block] = self.gens[st].random(block)
+                cnt[st, 1] += block
+            else:
+                pos = cnt[st, 3] % self.nb.shape[1]
+                self.nb[st, pos:pos + block] = self.gens[st].standard_normal(block)
+                cnt[st, 3] += block
 
 
 @njit(cache=True, inline="always")
@@ -378,15 +396,17 @@ def _send_one(p, s, ub, nb, bi, need, k, h, arr0, arr1, flags, loss_state):
     loss_state[k] = _loss_code(p, s)
 
 
-@njit(cache=True)
-def _send_run(p, s, ub, nb, bi, gens, k0, k1, h, arr0, arr1, flags, loss_state):
-    """Sends k0..k1-1. A send that runs out of random values is rolled back (state and counters), the
-    block it needs is drawn from its stream's Generator, and the send is done again: so every block
-    is drawn at the moment `BlockRandom` would draw it (after the same earlier blocks)."""
-    need = np.zeros(1, np.int64)
-    s0 = np.empty(s.shape[0])
-    used0 = np.empty((bi.shape[0], 2), np.int64)
-    block = ub.shape[1] // 2
+@njit(cache=True, _nrt=False)
+def _send_run(p, s, ub, nb, bi, need, s0, used0, k0, k1, h, arr0, arr1, flags, loss_state):
+    """Sends k0..k1-1, up to the first that runs out of random values: that send is rolled back
+    (state and counters) and (its k, the block it needs: 2 stream + kind) returned, for the caller to
+    draw the block from the stream's Generator and call again; (k1, -1) when all are done. So every
+    block is drawn at the moment `BlockRandom` would draw it (after the same earlier blocks). The
+    Generators stay in Python: handing numba a tuple of them costs ~0.1 ms per call.
+
+    need, s0, used0: scratch (1,) int64, like s, (streams, 2) int64. Compiled without numba's
+    reference counting (``_nrt=False``: it allocates nothing): with it, every array handed to the
+    inlined helpers costs an atomic increment and decrement per send (55 ns of an ideal send's 57)."""
     k = k0
     while k < k1:
         # sends that surely find their values (at most 2 of a kind per stream per send): no saving
@@ -405,29 +425,20 @@ def _send_run(p, s, ub, nb, bi, gens, k0, k1, h, arr0, arr1, flags, loss_state):
                 raise AssertionError("netem.kernel: a stream drew values its spec does not use")
             k += sure
             continue
-        while True:
-            for c in range(s.shape[0]):
-                s0[c] = s[c]
-            for st in range(bi.shape[0]):
-                used0[st, 0] = bi[st, 0]
-                used0[st, 1] = bi[st, 2]
-            need[0] = 0
-            _send_one(p, s, ub, nb, bi, need, k, h, arr0, arr1, flags, loss_state)
-            if need[0] == 0:
-                k += 1
-                break
-            for c in range(s.shape[0]):
-                s[c] = s0[c]
-            for st in range(bi.shape[0]):
-                bi[st, 0] = used0[st, 0]
-                bi[st, 2] = used0[st, 1]
-            code = need[0] - 1
-            st = code // 2
-            if code % 2 == 0:
-                pos = bi[st, 1] % ub.shape[1]
-                ub[st, pos:pos + block] = gens[st].random(block)
-                bi[st, 1] += block
-            else:
-                pos = bi[st, 3] % nb.shape[1]
-                nb[st, pos:pos + block] = gens[st].standard_normal(block)
-                bi[st, 3] += block
+        for c in range(s.shape[0]):
+            s0[c] = s[c]
+        for st in range(bi.shape[0]):
+            used0[st, 0] = bi[st, 0]
+            used0[st, 1] = bi[st, 2]
+        need[0] = 0
+        _send_one(p, s, ub, nb, bi, need, k, h, arr0, arr1, flags, loss_state)
+        if need[0] == 0:
+            k += 1
+            continue
+        for c in range(s.shape[0]):
+            s[c] = s0[c]
+        for st in range(bi.shape[0]):
+            bi[st, 0] = used0[st, 0]
+            bi[st, 2] = used0[st, 1]
+        return k, need[0] - 1
+    return k1, -1
