@@ -35,6 +35,25 @@ def consensus_error(
     """
     e = np.empty(6)
     e_dot = np.empty(6)
+    consensus_error_into(eta_i, nu_i, known_eta, known_nu, weights, delta, b_i, eta_d, eta_d_dot, e, e_dot)
+    return e, e_dot
+
+
+@njit(cache=True, inline="always")
+def consensus_error_into(
+    eta_i: np.ndarray,
+    nu_i: np.ndarray,
+    known_eta: np.ndarray,
+    known_nu: np.ndarray,
+    weights: np.ndarray,
+    delta: np.ndarray,
+    b_i: float,
+    eta_d: np.ndarray,
+    eta_d_dot: np.ndarray,
+    e: np.ndarray,
+    e_dot: np.ndarray,
+) -> None:
+    """`consensus_error` written into e, e_dot (6,): no allocation."""
     ed_i = eta_dot_tuple(eta_i, nu_i)
     for k in range(6):
         e[k] = b_i * (eta_i[k] - eta_d[k])
@@ -46,7 +65,6 @@ def consensus_error(
             for k in range(6):
                 e[k] = e[k] + w * (eta_i[k] - known_eta[j, k] - delta[j, k])
                 e_dot[k] = e_dot[k] + w * (ed_i[k] - ed_j[k])
-    return e, e_dot
 
 
 @njit(cache=True, inline="always")
@@ -65,6 +83,25 @@ def virtual_control(
     block by block in scalar loops (no 6 x 6 matrices, no BLAS call).
     Raises PitchSingularityError at theta = +-90 deg.
     """
+    vd = np.empty(6)
+    vd_dot = np.empty(6)
+    virtual_control_into(eta_i, nu_i, e, e_dot, k1, eta_d_dot, eta_d_ddot, vd, vd_dot)
+    return vd, vd_dot
+
+
+@njit(cache=True, inline="always")
+def virtual_control_into(
+    eta_i: np.ndarray,
+    nu_i: np.ndarray,
+    e: np.ndarray,
+    e_dot: np.ndarray,
+    k1: np.ndarray,
+    eta_d_dot: np.ndarray,
+    eta_d_ddot: np.ndarray,
+    vd: np.ndarray,
+    vd_dot: np.ndarray,
+) -> None:
+    """`virtual_control` written into vd, vd_dot (6,) (not aliasing the inputs): no allocation."""
     phi, theta, psi = eta_i[3], eta_i[4], eta_i[5]
     cphi, sphi = np.cos(phi), np.sin(phi)
     cth, sth = np.cos(theta), np.sin(theta)
@@ -77,13 +114,11 @@ def virtual_control(
     t01, t02, _, _ = euler_rate_entries(cphi, sphi, cth, sth)
     phid = p + t01 * q + t02 * rr
     thd = cphi * q - sphi * rr
-    a = np.empty(6)   # -K1 e + eta_d'
-    g = np.empty(6)   # -K1 e' + eta_d''
-    for k in range(6):
-        a[k] = -k1[k] * e[k] + eta_d_dot[k]
-        g[k] = -k1[k] * e_dot[k] + eta_d_ddot[k]
-    vd = np.empty(6)
-    vd_dot = np.empty(6)
+    a = (-k1[0] * e[0] + eta_d_dot[0], -k1[1] * e[1] + eta_d_dot[1], -k1[2] * e[2] + eta_d_dot[2],   # -K1 e + eta_d'
+         -k1[3] * e[3] + eta_d_dot[3], -k1[4] * e[4] + eta_d_dot[4], -k1[5] * e[5] + eta_d_dot[5])
+    g = (-k1[0] * e_dot[0] + eta_d_ddot[0], -k1[1] * e_dot[1] + eta_d_ddot[1],   # -K1 e' + eta_d''
+         -k1[2] * e_dot[2] + eta_d_ddot[2], -k1[3] * e_dot[3] + eta_d_ddot[3],
+         -k1[4] * e_dot[4] + eta_d_ddot[4], -k1[5] * e_dot[5] + eta_d_ddot[5])
     # R^T a, R^T g
     rta0 = r00 * a[0] + r10 * a[1] + r20 * a[2]
     rta1 = r01 * a[0] + r11 * a[1] + r21 * a[2]
@@ -101,4 +136,3 @@ def virtual_control(
     vd_dot[3] = -cth * thd * a[5] + (g[3] - sth * g[5])
     vd_dot[4] = (-sphi * phid * a[4] + (cth * cphi * phid - sth * sphi * thd) * a[5]) + (cphi * g[4] + cth * sphi * g[5])
     vd_dot[5] = (-cphi * phid * a[4] + (-cth * sphi * phid - sth * cphi * thd) * a[5]) + (-sphi * g[4] + cth * cphi * g[5])
-    return vd, vd_dot

@@ -21,11 +21,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from agents.consensus import consensus_error, virtual_control
-from agents.estimator import estimator_step
-from agents.regressor import regressor_rows
-from agents.shunting import sat, shunting_step
+from agents.consensus import consensus_error_into, virtual_control_into
+from agents.estimator import estimator_step_into
+from agents.regressor import regressor_rows_into
+from agents.shunting import sat_into, shunting_step_into
 from agents.vectors import DIAG, GAINS, STATE
+from fleet._numba_cache import NO_REFCOUNT
 
 __doc__ = (__doc__ or "").replace("{tables}", "\n\n".join(v.table() for v in (GAINS, STATE, DIAG)))
 
@@ -55,6 +56,10 @@ STATE_SIZE = STATE.size
 GAIN_SIZE = GAINS.size
 #: per-agent diagnostics returned by controller_step: e (6), z (6), v^d (6)
 DIAG_SIZE = DIAG.size
+# scratch of `agent_step_into` (its caller owns it): the regressor (6 x 4), e', v^d', the robust term
+W_PHI, W_EDOT, W_VDDOT, W_ROB = 0, 24, 30, 36
+#: floats of scratch `agent_step_into` takes
+WORK_SIZE = 42
 
 
 def pack_gains(
@@ -99,7 +104,7 @@ def agent_step(
     ref: np.ndarray,
     h: float,
 ) -> tuple:
-    """Advance ONE agent by one control sample of h seconds (what `controller_step` runs per agent).
+    """Advance ONE agent by one control sample of h seconds (`agent_step_into` on a copy of state).
 
     state (STATE_SIZE,), gains (GAIN_SIZE,); eta, nu (6,): its own measurement (m, rad, m/s, rad/s);
     known_eta, known_nu (M x 6), weights (M,), delta (M x 6): what it has of M vessels (full rows of
@@ -108,63 +113,97 @@ def agent_step(
     Returns (new_state, tau (6,) N / N m, diag (DIAG_SIZE,)).
     """
     s = state.copy()
+    tau = np.empty(6)
+    diag = np.empty(DIAG_SIZE)
+    agent_step_into(s, gains, eta, nu, known_eta, known_nu, weights, delta, b_i, ref, h, tau, diag,
+                    np.empty(WORK_SIZE))
+    return s, tau, diag
+
+
+@njit(cache=True, **NO_REFCOUNT)
+def agent_step_into(
+    s: np.ndarray,
+    gains: np.ndarray,
+    eta: np.ndarray,
+    nu: np.ndarray,
+    known_eta: np.ndarray,
+    known_nu: np.ndarray,
+    weights: np.ndarray,
+    delta: np.ndarray,
+    b_i: float,
+    ref: np.ndarray,
+    h: float,
+    tau: np.ndarray,
+    diag: np.ndarray,
+    work: np.ndarray,
+) -> None:
+    """`agent_step` in place: s (STATE_SIZE,) is advanced, tau (6,) and diag (DIAG_SIZE,) are
+    written, work (WORK_SIZE,) is scratch; nothing is allocated (the engine's loop calls it per agent
+    and sample: each small array numba allocates costs more than the arithmetic around it), and it is
+    compiled without reference counting (`fleet._numba_cache.NO_REFCOUNT`).
+    The arguments of `agent_step` otherwise; eta and nu must not be views of s."""
     l_gain = gains[G_L:G_L + 6]
     p_gain = gains[G_P:G_P + 6]
     k1 = gains[G_K1:G_K1 + 6]
     k2 = gains[G_K2:G_K2 + 6]
     law = int(gains[G_LAW])
+    phi = work[W_PHI:W_PHI + 24].reshape((6, 4))
     # 1. estimator over the last sample
     if s[STARTED] == 0.0:
-        s[S_VHAT:S_VHAT + 6] = nu
+        for k in range(6):
+            s[S_VHAT + k] = nu[k]
     else:
-        phi_prev = regressor_rows(s[S_PREV_NU:S_PREV_NU + 6], s[S_PREV_TAU:S_PREV_TAU + 6])
-        vh, th = estimator_step(s[S_VHAT:S_VHAT + 6], s[S_THETA:S_THETA + 24], phi_prev, nu, l_gain, p_gain, h,
-                                gains[G_FLOOR])
-        s[S_VHAT:S_VHAT + 6] = vh
-        s[S_THETA:S_THETA + 24] = th
+        regressor_rows_into(s[S_PREV_NU:S_PREV_NU + 6], s[S_PREV_TAU:S_PREV_TAU + 6], phi)
+        estimator_step_into(s[S_VHAT:S_VHAT + 6], s[S_THETA:S_THETA + 24], phi, nu, l_gain, p_gain, h,
+                            gains[G_FLOOR], s[S_VHAT:S_VHAT + 6], s[S_THETA:S_THETA + 24])
     theta = s[S_THETA:S_THETA + 24]
     # 2. consensus error and virtual control
-    e, e_dot = consensus_error(eta, nu, known_eta, known_nu, weights, delta, b_i, ref[0], ref[1])
-    vd, vd_dot = virtual_control(eta, nu, e, e_dot, k1, ref[1], ref[2])
+    e = diag[D_E:D_E + 6]
+    e_dot = work[W_EDOT:W_EDOT + 6]
+    consensus_error_into(eta, nu, known_eta, known_nu, weights, delta, b_i, ref[0], ref[1], e, e_dot)
+    vd = diag[D_VD:D_VD + 6]
+    vd_dot = work[W_VDDOT:W_VDDOT + 6]
+    virtual_control_into(eta, nu, e, e_dot, k1, ref[1], ref[2], vd, vd_dot)
     if gains[G_DVD] == 1.0:
-        if s[STARTED] == 0.0:
-            raw = np.zeros(6)
-            s[S_DVD_FILT:S_DVD_FILT + 6] = 0.0
-        else:
-            raw = (vd - s[S_PREV_VD:S_PREV_VD + 6]) / h
         alpha = h / (gains[G_DVD_TAU] + h)
-        s[S_DVD_FILT:S_DVD_FILT + 6] = s[S_DVD_FILT:S_DVD_FILT + 6] + alpha * (raw - s[S_DVD_FILT:S_DVD_FILT + 6])
-        s[S_PREV_VD:S_PREV_VD + 6] = vd
-        vd_dot = s[S_DVD_FILT:S_DVD_FILT + 6].copy()
+        first = s[STARTED] == 0.0
+        for k in range(6):
+            if first:
+                raw = 0.0
+                s[S_DVD_FILT + k] = 0.0
+            else:
+                raw = (vd[k] - s[S_PREV_VD + k]) / h
+            f = s[S_DVD_FILT + k] + alpha * (raw - s[S_DVD_FILT + k])
+            s[S_DVD_FILT + k] = f
+            s[S_PREV_VD + k] = vd[k]
+            vd_dot[k] = f
     # 3. auxiliary variable and robust term
-    z = nu - vd
+    z = diag[D_Z:D_Z + 6]
+    for k in range(6):
+        z[k] = nu[k] - vd[k]
     if law == 0:
-        s[S_VARTHETA:S_VARTHETA + 6] = shunting_step(s[S_VARTHETA:S_VARTHETA + 6], z, gains[G_SHUNT_A],
-                                                     gains[G_SHUNT_B], gains[G_SHUNT_D], h)
+        shunting_step_into(s[S_VARTHETA:S_VARTHETA + 6], z, gains[G_SHUNT_A], gains[G_SHUNT_B], gains[G_SHUNT_D], h,
+                           s[S_VARTHETA:S_VARTHETA + 6])
         rob = s[S_VARTHETA:S_VARTHETA + 6]
     elif law == 1:
         rob = z
     else:
-        rob = sat(z, gains[G_SAT])
-    # 4. certainty-equivalence control
-    phi = regressor_rows(nu, np.zeros(6))
-    tau = np.empty(6)
+        rob = work[W_ROB:W_ROB + 6]
+        sat_into(z, gains[G_SAT], rob)
+    # 4. certainty-equivalence control, phi = regressor_rows(nu, 0) (its input column is not used)
+    regressor_rows_into(nu, nu, phi)
+    lim = gains[G_TAU_MAX]
     for k in range(6):
         f_hat = theta[4 * k] * phi[k, 0] + theta[4 * k + 1] * phi[k, 1] + theta[4 * k + 2] * phi[k, 2]
         tau[k] = (vd_dot[k] - f_hat - k2[k] * rob[k]) / theta[4 * k + 3]
-        lim = gains[G_TAU_MAX]
         if tau[k] > lim:
             tau[k] = lim
         elif tau[k] < -lim:
             tau[k] = -lim
-    s[S_PREV_NU:S_PREV_NU + 6] = nu
-    s[S_PREV_TAU:S_PREV_TAU + 6] = tau
+    for k in range(6):
+        s[S_PREV_NU + k] = nu[k]
+        s[S_PREV_TAU + k] = tau[k]
     s[STARTED] = 1.0
-    diag = np.empty(DIAG_SIZE)
-    diag[D_E:D_E + 6] = e
-    diag[D_Z:D_Z + 6] = z
-    diag[D_VD:D_VD + 6] = vd
-    return s, tau, diag
 
 
 @njit(cache=True)
@@ -190,14 +229,11 @@ def controller_step(
     Returns (new_state, tau (n x 6) in N / N m, diag (n x DIAG_SIZE): e, z, v^d).
     """
     n = state.shape[0]
-    new_state = np.empty_like(state)
+    new_state = state.copy()
     tau = np.empty((n, 6))
     diag = np.empty((n, DIAG_SIZE))
+    work = np.empty(WORK_SIZE)
     for i in range(n):
-        s, t_i, d_i = agent_step(
-            state[i], gains[i], eta[i], nu[i], known_eta[i], known_nu[i], weights[i], delta[i], b[i], ref[i], h
-        )
-        new_state[i] = s
-        tau[i] = t_i
-        diag[i] = d_i
+        agent_step_into(new_state[i], gains[i], eta[i], nu[i], known_eta[i], known_nu[i], weights[i], delta[i], b[i],
+                        ref[i], h, tau[i], diag[i], work)
     return new_state, tau, diag

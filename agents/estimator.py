@@ -35,7 +35,26 @@ def estimator_step(
     l_gain, p_gain: diagonals of L_i and P_i; floor: lower bound on theta[4k+3].
     """
     v_new = np.empty(6)
-    th_new = theta.copy()
+    th_new = np.empty(24)
+    estimator_step_into(v_hat, theta, phi, v, l_gain, p_gain, h, floor, v_new, th_new)
+    return v_new, th_new
+
+
+@njit(cache=True, inline="always")
+def estimator_step_into(
+    v_hat: np.ndarray,
+    theta: np.ndarray,
+    phi: np.ndarray,
+    v: np.ndarray,
+    l_gain: np.ndarray,
+    p_gain: np.ndarray,
+    h: float,
+    floor: float,
+    v_out: np.ndarray,
+    th_out: np.ndarray,
+) -> None:
+    """`estimator_step` written into v_out (6,) and th_out (24,), which may be v_hat and theta
+    themselves (each entry is read before it is written): no allocation, for the hot loops."""
     for k in range(6):
         pk = phi[k]
         dot = 0.0
@@ -45,11 +64,10 @@ def estimator_step(
             nrm += pk[c] * pk[c]
         y = (v_hat[k] - v[k] + h * dot) / (1.0 + h * l_gain[k] + h * h * p_gain[k] * nrm)
         for c in range(4):
-            th_new[4 * k + c] = theta[4 * k + c] - h * p_gain[k] * pk[c] * y
-        if th_new[4 * k + 3] < floor:
-            th_new[4 * k + 3] = floor
-        v_new[k] = v[k] + y
-    return v_new, th_new
+            th_out[4 * k + c] = theta[4 * k + c] - h * p_gain[k] * pk[c] * y
+        if th_out[4 * k + 3] < floor:
+            th_out[4 * k + 3] = floor
+        v_out[k] = v[k] + y
 
 
 @njit(cache=True)

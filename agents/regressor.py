@@ -29,8 +29,15 @@ from fleet.foundation.regression import GAIN_INDEX, theta_from_model  # noqa: F4
 @njit(cache=True, inline="always")
 def regressor_rows(nu: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Compact regressor phi in R^{6x4}: Psi[k, 4k:4k+4] = phi[k] (paper's Psi rows)."""
-    u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
     phi = np.empty((6, 4))
+    regressor_rows_into(nu, tau, phi)
+    return phi
+
+
+@njit(cache=True, inline="always")
+def regressor_rows_into(nu: np.ndarray, tau: np.ndarray, phi: np.ndarray) -> None:
+    """`regressor_rows` written into phi (6, 4): no allocation."""
+    u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
     phi[0, 0] = w * q
     phi[0, 1] = v * r
     phi[1, 0] = w * p
@@ -46,7 +53,6 @@ def regressor_rows(nu: np.ndarray, tau: np.ndarray) -> np.ndarray:
     for k in range(6):
         phi[k, 2] = nu[k]
         phi[k, 3] = tau[k]
-    return phi
 
 
 def regressor(nu: np.ndarray, tau: np.ndarray) -> np.ndarray:

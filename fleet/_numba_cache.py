@@ -36,3 +36,21 @@ def _configure() -> None:
 
 
 _configure()
+
+
+def _no_refcount() -> dict:
+    """numba's `_nrt=False` jit option where this numba has it, else {} (the same code, refcounted)."""
+    try:
+        from numba.core.cpu import CPUTargetOptions
+    except ImportError:  # pragma: no cover - another numba layout
+        return {}
+    return {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
+
+
+#: jit options of the allocation-free hot loops: compiled without numba's reference counting. With
+#: it, each array a compiled function hands to another costs an atomic increment and decrement per
+#: call (3-7 ns each here), which in a loop over links or agents costs more than the arithmetic.
+#: Such a function must allocate nothing, not even through a slice assignment ``a[i:j] = b``
+#: (numba may copy the source): loops of scalar assignments instead. Set after the cache directory.
+NO_REFCOUNT = _no_refcount()
+

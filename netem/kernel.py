@@ -24,7 +24,7 @@ Pure: no I/O, no clock.
 
 from __future__ import annotations
 
-from fleet import _numba_cache as _numba_cache  # noqa: F401  (before numba is imported)
+from fleet._numba_cache import NO_REFCOUNT  # (before numba is imported)
 
 import math
 
@@ -396,7 +396,7 @@ def _send_one(p, s, ub, nb, bi, need, k, h, arr0, arr1, flags, loss_state):
     loss_state[k] = _loss_code(p, s)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, **NO_REFCOUNT)
 def _send_run(p, s, ub, nb, bi, need, s0, used0, k0, k1, h, arr0, arr1, flags, loss_state):
     """Sends k0..k1-1, up to the first that runs out of random values: that send is rolled back
     (state and counters) and (its k, the block it needs: 2 stream + kind) returned, for the caller to
@@ -405,8 +405,9 @@ def _send_run(p, s, ub, nb, bi, need, s0, used0, k0, k1, h, arr0, arr1, flags, l
     Generators stay in Python: handing numba a tuple of them costs ~0.1 ms per call.
 
     need, s0, used0: scratch (1,) int64, like s, (streams, 2) int64. Compiled without numba's
-    reference counting (``_nrt=False``: it allocates nothing): with it, every array handed to the
-    inlined helpers costs an atomic increment and decrement per send (55 ns of an ideal send's 57)."""
+    reference counting (`fleet._numba_cache.NO_REFCOUNT`: it allocates nothing): with it, every array
+    handed to the inlined helpers costs an atomic increment and decrement per send (55 ns of an ideal
+    send's 57)."""
     k = k0
     while k < k1:
         # sends that surely find their values (at most 2 of a kind per stream per send): no saving

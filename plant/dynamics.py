@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fleet.foundation.kinematics import eta_dot, rotation_zyx
+from fleet.foundation.kinematics import eta_dot, rotation_zyx_entries
 from plant.vectors import DIST_AMP, DIST_CONST, DIST_OMEGA, DIST_PHASE
 
 
@@ -57,18 +57,26 @@ def coriolis_matrix(nu: np.ndarray, m_diag: np.ndarray) -> np.ndarray:
 @njit(cache=True)
 def restoring_force(eta: np.ndarray, restoring: np.ndarray) -> np.ndarray:
     """g(eta) (Fossen eq. 4.6) with restoring = [W, B, x_g, y_g, z_g, x_b, y_b, z_b] (N, m)."""
+    g = np.empty(6)
+    x = restoring_entries(eta, restoring)
+    for k in range(6):
+        g[k] = x[k]
+    return g
+
+
+@njit(cache=True, inline="always")
+def restoring_entries(eta: np.ndarray, restoring: np.ndarray) -> tuple:
+    """`restoring_force` as six floats (no allocation)."""
     w_, b_ = restoring[0], restoring[1]
     xg, yg, zg, xb, yb, zb = restoring[2], restoring[3], restoring[4], restoring[5], restoring[6], restoring[7]
     cphi, sphi = np.cos(eta[3]), np.sin(eta[3])
     cth, sth = np.cos(eta[4]), np.sin(eta[4])
-    g = np.empty(6)
-    g[0] = (w_ - b_) * sth
-    g[1] = -(w_ - b_) * cth * sphi
-    g[2] = -(w_ - b_) * cth * cphi
-    g[3] = -(yg * w_ - yb * b_) * cth * cphi + (zg * w_ - zb * b_) * cth * sphi
-    g[4] = (zg * w_ - zb * b_) * sth + (xg * w_ - xb * b_) * cth * cphi
-    g[5] = -(xg * w_ - xb * b_) * cth * sphi - (yg * w_ - yb * b_) * sth
-    return g
+    return ((w_ - b_) * sth,
+            -(w_ - b_) * cth * sphi,
+            -(w_ - b_) * cth * cphi,
+            -(yg * w_ - yb * b_) * cth * cphi + (zg * w_ - zb * b_) * cth * sphi,
+            (zg * w_ - zb * b_) * sth + (xg * w_ - xb * b_) * cth * cphi,
+            -(xg * w_ - xb * b_) * cth * sphi - (yg * w_ - yb * b_) * sth)
 
 
 @njit(cache=True)
@@ -83,15 +91,40 @@ def nu_dot(
     current: np.ndarray,
 ) -> np.ndarray:
     """nu_dot = M^{-1} (tau + d - C(nu) nu - D (nu - nu_c) - g(eta)) (m/s^2, rad/s^2)."""
-    c = coriolis_times_nu(nu, m_diag)
-    nu_r = nu.copy()
+    out = np.empty(6)
+    nu_dot_into(eta, nu, tau, (d[0], d[1], d[2], d[3], d[4], d[5]), m_diag, d_diag, restoring, current, out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def nu_dot_into(eta, nu, tau, d, m_diag, d_diag, restoring, current, out) -> None:
+    """`nu_dot` written into out (6,), d a tuple of six floats: no allocation (the RK4 loop's).
+
+    Per component k, in this order: tau + d - (C(nu) nu) - D (nu - nu_c) [- g(eta)], then / m_kk;
+    nu_c = R^T v_c summed as R[0, k] v_c0 + R[1, k] v_c1 + R[2, k] v_c2."""
+    u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
+    m11, m22, m33, m44, m55, m66 = m_diag[0], m_diag[1], m_diag[2], m_diag[3], m_diag[4], m_diag[5]
+    c = (m33 * w * q - m22 * v * r, -m33 * w * p + m11 * u * r, m22 * v * p - m11 * u * q,  # coriolis_times_nu
+         (m33 - m22) * v * w + (m66 - m55) * q * r, (m11 - m33) * u * w + (m44 - m66) * p * r,
+         (m22 - m11) * u * v + (m55 - m44) * p * q)
+    nr0, nr1, nr2 = u, v, w
     if current[0] != 0.0 or current[1] != 0.0 or current[2] != 0.0:
-        rt = rotation_zyx(eta[3], eta[4], eta[5]).T
-        nu_r[:3] = nu[:3] - rt @ current
-    out = tau + d - c - d_diag * nu_r
-    if restoring[0] != 0.0 or restoring[1] != 0.0:
-        out = out - restoring_force(eta, restoring)
-    return out / m_diag
+        cphi, sphi = np.cos(eta[3]), np.sin(eta[3])
+        cth, sth = np.cos(eta[4]), np.sin(eta[4])
+        cpsi, spsi = np.cos(eta[5]), np.sin(eta[5])
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_zyx_entries(cphi, sphi, cth, sth, cpsi, spsi)
+        vc0, vc1, vc2 = current[0], current[1], current[2]
+        nr0 = u - (r00 * vc0 + r10 * vc1 + r20 * vc2)
+        nr1 = v - (r01 * vc0 + r11 * vc1 + r21 * vc2)
+        nr2 = w - (r02 * vc0 + r12 * vc1 + r22 * vc2)
+    nu_r = (nr0, nr1, nr2, p, q, r)
+    restored = restoring[0] != 0.0 or restoring[1] != 0.0
+    g = restoring_entries(eta, restoring) if restored else (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    for k in range(6):
+        o = tau[k] + d[k] - c[k] - d_diag[k] * nu_r[k]
+        if restored:
+            o = o - g[k]
+        out[k] = o / m_diag[k]
 
 
 @njit(cache=True)

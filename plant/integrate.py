@@ -4,7 +4,8 @@
 element it does exactly the operations of `fleet_xdot` and of the textbook array form
 `y + (h/6) (k1 + 2 k2 + 2 k3 + k4)`, in the same order, so its result is bit for bit that form's
 (`tests/test_plant.py` checks it). Vessels with a current or a restoring force take
-`plant.dynamics.nu_dot` itself.
+`plant.dynamics.nu_dot_into`, the body of `nu_dot` itself. Nothing here allocates in the
+`_into` functions: the engine's loop runs them without reference counting.
 """
 
 from __future__ import annotations
@@ -15,14 +16,24 @@ import numpy as np
 from numba import njit
 
 from fleet.foundation.kinematics import SINGULARITY_COS, PitchSingularityError, euler_rate_entries, rotation_zyx_entries
-from plant.dynamics import fleet_xdot, nu_dot
+from plant.dynamics import fleet_xdot, nu_dot_into
 from plant.vectors import DIST_AMP, DIST_CONST, DIST_OMEGA, DIST_PHASE
 
 
 @njit(cache=True)
 def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
     """Clip every component of tau_i to [-tau_max_i, tau_max_i] (N, N m); inf = no saturation."""
-    out = tau.copy()
+    out = np.empty_like(tau)
+    saturate_into(tau, tau_max, out)
+    return out
+
+
+@njit(cache=True)
+def saturate_into(tau: np.ndarray, tau_max: np.ndarray, out: np.ndarray) -> None:
+    """`saturate` written into out (N x 6; it may be tau itself): no allocation."""
+    for i in range(tau.shape[0]):
+        for k in range(tau.shape[1]):
+            out[i, k] = tau[i, k]
     for i in range(tau.shape[0]):
         lim = tau_max[i]
         if lim < np.inf:
@@ -31,7 +42,6 @@ def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
                     out[i, k] = lim
                 elif out[i, k] < -lim:
                     out[i, k] = -lim
-    return out
 
 
 @njit(cache=True, inline="always")
@@ -77,8 +87,8 @@ def _xdot_into(t, y, tau, m_diag, d_diag, restoring, dist, current, out):
         out[i, 4] = 0.0 + 0.0 * p + cphi * q + (-sphi) * r
         out[i, 5] = 0.0 + 0.0 * p + t21 * q + t22 * r
         if not plain_current or restoring[i, 0] != 0.0 or restoring[i, 1] != 0.0:
-            d = np.array([d0, d1, d2, d3, d4, d5])
-            out[i, 6:] = nu_dot(y[i, :6], y[i, 6:], tau[i], d, m_diag[i], d_diag[i], restoring[i], current)
+            nu_dot_into(y[i, :6], y[i, 6:], tau[i], (d0, d1, d2, d3, d4, d5), m_diag[i], d_diag[i], restoring[i],
+                        current, out[i, 6:])
             continue
         m = m_diag[i]
         dd = d_diag[i]
@@ -107,12 +117,27 @@ def rk4_hold(
 ) -> np.ndarray:
     """Advance x (N x 12) from t by `substeps` RK4 steps of h seconds each, tau (N x 6) held."""
     y = x.copy()
+    rk4_hold_into(t, y, tau, h, substeps, m_diag, d_diag, restoring, dist, current, np.empty((5,) + y.shape))
+    return y
+
+
+@njit(cache=True)
+def rk4_hold_into(
+    t: float,
+    y: np.ndarray,
+    tau: np.ndarray,
+    h: float,
+    substeps: int,
+    m_diag: np.ndarray,
+    d_diag: np.ndarray,
+    restoring: np.ndarray,
+    dist: np.ndarray,
+    current: np.ndarray,
+    stages: np.ndarray,
+) -> None:
+    """`rk4_hold` in place: y (N x 12) is advanced; stages (5 x N x 12) is scratch (no allocation)."""
     n, m = y.shape
-    k1 = np.empty((n, m))
-    k2 = np.empty((n, m))
-    k3 = np.empty((n, m))
-    k4 = np.empty((n, m))
-    z = np.empty((n, m))
+    k1, k2, k3, k4, z = stages[0], stages[1], stages[2], stages[3], stages[4]
     tt = t
     half = 0.5 * h
     sixth = h / 6.0
@@ -134,7 +159,6 @@ def rk4_hold(
             for c in range(m):
                 y[i, c] = y[i, c] + sixth * (k1[i, c] + 2.0 * k2[i, c] + 2.0 * k3[i, c] + k4[i, c])
         tt = tt + h
-    return y
 
 
 @njit(cache=True)

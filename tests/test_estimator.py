@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from agents.estimator import estimator_step, lyapunov_v1
 
 EPS = np.finfo(float).eps
+TINY = np.finfo(float).smallest_subnormal  # below the normal range rounding is absolute: ~TINY per operation
 FLOOR_OFF = -1e300  # a floor no entry reaches: the projection is inactive
 
 
@@ -66,9 +67,9 @@ def test_step_is_backward_euler_with_frozen_regressor(x):
     dy = 2 * EPS * (np.abs(x["v"]) + np.abs(vh))
     scale_v = (np.abs(x["v_hat"]) + np.abs(vh) + np.abs(x["v"]) + x["h"] * x["l_gain"] * np.abs(y)
                + x["h"] * (np.abs(phi * th_old).sum(axis=1) + np.abs(phi * th_new).sum(axis=1)))
-    assert np.all(np.abs(lhs_v - rhs_v) <= 64 * EPS * scale_v + x["h"] * x["l_gain"] * dy)
+    assert np.all(np.abs(lhs_v - rhs_v) <= 64 * EPS * scale_v + x["h"] * x["l_gain"] * dy + 64 * TINY)
     grad = (phi * (x["p_gain"] * y)[:, None]).reshape(24)
-    tol = 8 * EPS * (np.abs(th) + np.abs(x["theta"]) + x["h"] * np.abs(grad)) + x["h"] * (np.abs(phi) * (x["p_gain"] * dy)[:, None]).reshape(24)
+    tol = 8 * EPS * (np.abs(th) + np.abs(x["theta"]) + x["h"] * np.abs(grad)) + x["h"] * (np.abs(phi) * (x["p_gain"] * dy)[:, None]).reshape(24) + 8 * TINY
     assert np.all(np.abs((th - x["theta"]) + x["h"] * grad) <= tol)
 
 @settings(max_examples=300, deadline=None)

@@ -78,7 +78,15 @@ def evaluate(traj: Trajectory, *, t: float) -> np.ndarray:
 @njit(cache=True)
 def reference_eval(p: np.ndarray, t: float) -> np.ndarray:
     """Compiled evaluator on a packed trajectory `p` (see `pack`); returns (3 x 6)."""
-    out = np.zeros((3, 6))
+    out = np.empty((3, 6))
+    reference_eval_into(p, t, out)
+    return out
+
+
+@njit(cache=True)
+def reference_eval_into(p: np.ndarray, t: float, out: np.ndarray) -> None:
+    """`reference_eval` written into out (3 x 6): no allocation."""
+    out[:] = 0.0
     k = int(p[0])
     o0, o1, o2 = p[1], p[2], p[3]
     if k == 0:  # paper
@@ -123,4 +131,3 @@ def reference_eval(p: np.ndarray, t: float) -> np.ndarray:
     out[0, 3] = p[12]
     out[0, 4] = p[13]
     out[0, 5] = p[14]
-    return out

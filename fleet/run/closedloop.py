@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fleet.foundation.reference import reference_eval
+from fleet.foundation.reference import reference_eval_into
 
 #: |eta - eta^d| or |nu| above this counts as divergence (m, rad, m/s)
 DIVERGENCE_LIMIT = 1e4
@@ -26,13 +26,20 @@ def measure(x: np.ndarray, noise: np.ndarray) -> np.ndarray:
 @njit(cache=True)
 def reference_all(traj: np.ndarray, offsets: np.ndarray, t: float) -> np.ndarray:
     """(N x 3 x 6) per-vessel reference: the shared trajectory shifted by each vessel's offset h_i."""
-    n = offsets.shape[0]
-    r = reference_eval(traj, t)
-    out = np.empty((n, 3, 6))
-    for i in range(n):
-        out[i] = r
-        out[i, 0] = r[0] + offsets[i]
+    out = np.empty((offsets.shape[0], 3, 6))
+    reference_all_into(traj, offsets, t, out)
     return out
+
+
+@njit(cache=True)
+def reference_all_into(traj: np.ndarray, offsets: np.ndarray, t: float, out: np.ndarray) -> None:
+    """`reference_all` written into out (N x 3 x 6): no allocation."""
+    r = out[0]
+    reference_eval_into(traj, t, r)
+    for i in range(offsets.shape[0] - 1, -1, -1):  # row 0 last: it holds r until then
+        for a in range(3):
+            for c in range(6):
+                out[i, a, c] = r[a, c] if a != 0 else r[0, c] + offsets[i, c]
 
 
 @njit(cache=True)

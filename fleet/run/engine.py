@@ -25,15 +25,18 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from agents.controllers import D_E, D_Z, S_THETA, S_VARTHETA, S_VHAT, agent_step, controller_step
+from agents.controllers import (D_E, D_Z, DIAG_SIZE, S_THETA, S_VARTHETA, S_VHAT, WORK_SIZE, agent_step_into,
+                                controller_step)
 from agents.neighbours import NeighbourTable, StalePolicy
-from fleet.run.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all  # noqa: F401  (re-exported)
-from fleet.foundation.kinematics import eta_dot
+from fleet._numba_cache import NO_REFCOUNT
+from fleet.run.closedloop import (DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all,  # noqa: F401  (re-exported)
+                                  reference_all_into)
+from fleet.foundation.kinematics import eta_dot_tuple
 from fleet.run.linkplan import compile_links
 from fleet.run.outages import outages_of
 from fleet.foundation.reference import pack
 from fleet.run.scenario import RunSpec, node_faults
-from plant.integrate import rk4_hold, saturate
+from plant.integrate import rk4_hold, rk4_hold_into, saturate, saturate_into
 from plant.noise import SensorNoise, draw_fleet
 
 CHUNK = 1000
@@ -86,76 +89,101 @@ IDEAL_LINK, NO_LINK = -2, -1
 
 
 @njit(cache=True, inline="always")
-def _neighbour_view(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, kind, timeout):
+def _neighbour_view_into(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, kind, timeout, ke, kn, w):
     """Agent i's (known_eta, known_nu, weights) over its neighbour list at sample k (t = k h s): the
-    pose each link delivered last (NeighbourTable semantics) under agent i's stale policy."""
+    pose each link delivered last (NeighbourTable semantics) under agent i's stale policy, written
+    into the first deg rows of ke, kn (max degree x 6) and w; returns deg."""
     deg = ptr[i + 1] - ptr[i]
-    ke = np.zeros((deg, 6))
-    kn = np.zeros((deg, 6))
-    w = np.zeros(deg)
     for c in range(deg):
         q = ptr[i] + c
         lk = link[q]
         s = k if lk == IDEAL_LINK else (-1 if lk == NO_LINK else newest[lk, k])
+        w[c] = 0.0
+        for a in range(6):
+            ke[c, a] = 0.0
+            kn[c, a] = 0.0
         if s < 0:  # never heard: left out (a_ij -> 0)
             continue
         row = mhist[s if hist else 0, idx[q]]
-        ke[c] = row[:6]
-        kn[c] = row[6:]
+        for a in range(6):
+            ke[c, a] = row[a]
+            kn[c, a] = row[6 + a]
         w[c] = wts[q]
         if kind != 0:
             age = t - s * h
             if kind == 1 and age > 0.0 and wts[q] > 0:
-                ke[c] = row[:6] + age * eta_dot(row[:6], row[6:])
+                ed = eta_dot_tuple(row[:6], row[6:])
+                for a in range(6):
+                    ke[c, a] = row[a] + age * ed[a]
             elif kind == 2 and age > timeout:
                 w[c] = 0.0
-    return ke, kn, w
+    return deg
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNT)
 def _run_loop(
     k0, k1, h, substeps, x, state, gains, noise, traj, offsets, b, m_diag, d_diag, restoring, tau_max, dist,
     current, ptr, idx, wts, link, dlt, newest, mhist, kinds, timeouts, rec_eta, rec_nu, rec_tau, rec_e, rec_z,
-    rec_vhat, rec_vartheta, rec_theta, rec_etad, record_theta, tau_ring,
+    rec_vhat, rec_vartheta, rec_theta, rec_etad, record_theta, tau_ring, ke, kn, w, tau, applied, limited, ref, diag,
+    work, stages,
 ):
-    """Samples k0..k1-1 of the closed loop, compiled; returns (k of divergence or -1, x, state).
+    """Samples k0..k1-1 of the closed loop, compiled; returns the k of divergence or -1.
 
     Neighbours as lists (ptr/idx/wts/link/dlt: CSR over a_ij != 0, increasing j, the same order and
     skips as `consensus_error` over full rows); mhist (steps or 1, N, 12) the measurements sent.
     tau_ring (d + 1, N, 6), zeros at the start: the input delay d; the tau computed at sample k acts
-    at sample k + d (rec_tau holds the tau acting on the plant)."""
+    at sample k + d (rec_tau holds the tau acting on the plant). x and state are advanced in place.
+    The rest is scratch (`_buffers`): nothing is allocated, and the loop is compiled without
+    reference counting (`fleet._numba_cache.NO_REFCOUNT`), so copies are loops of scalars."""
     n = x.shape[0]
     hist = mhist.shape[0] > 1
     ring = tau_ring.shape[0]
     for k in range(k0, k1):
         t = k * h
-        meas = measure(x, noise[k - k0])
-        mhist[k if hist else 0] = meas
-        ref = reference_all(traj, offsets, t)
-        tau = np.empty((n, 6))
+        meas = mhist[k if hist else 0]
         for i in range(n):
-            ke, kn, w = _neighbour_view(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, kinds[i], timeouts[i])
-            s_i, tau_i, d_i = agent_step(state[i], gains[i], meas[i, :6].copy(), meas[i, 6:].copy(), ke, kn, w,
-                                         dlt[ptr[i]:ptr[i + 1]], b[i], ref[i], h)
-            state[i] = s_i
-            tau[i] = tau_i
-            rec_e[k, i] = d_i[D_E:D_E + 6]
-            rec_z[k, i] = d_i[D_Z:D_Z + 6]
+            for c in range(12):
+                meas[i, c] = x[i, c] + noise[k - k0, i, c]  # measure(x, noise)
+        reference_all_into(traj, offsets, t, ref)
+        for i in range(n):
+            deg = _neighbour_view_into(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, kinds[i], timeouts[i],
+                                       ke, kn, w)
+            agent_step_into(state[i], gains[i], meas[i, :6], meas[i, 6:], ke[:deg], kn[:deg], w[:deg],
+                            dlt[ptr[i]:ptr[i + 1]], b[i], ref[i], h, tau[i], diag, work)
+            for c in range(6):
+                rec_e[k, i, c] = diag[D_E + c]
+                rec_z[k, i, c] = diag[D_Z + c]
+        act = tau
         if ring > 1:  # input delay: act with the tau of sample k - d (zero before the first)
-            tau_ring[k % ring] = tau
-            tau = tau_ring[(k + 1) % ring].copy() if k + 1 >= ring else np.zeros((n, 6))
-        rec_eta[k] = x[:, :6]
-        rec_nu[k] = x[:, 6:]
-        rec_tau[k] = tau
-        rec_vhat[k] = state[:, S_VHAT:S_VHAT + 6]
-        rec_vartheta[k] = state[:, S_VARTHETA:S_VARTHETA + 6]
-        rec_etad[k] = ref[:, 0]
-        if record_theta:
-            rec_theta[k] = state[:, S_THETA:S_THETA + 24]
-        if check_divergence(x, tau, ref, DIVERGENCE_LIMIT):
-            return k, x, state
-        x = rk4_hold(t, x, saturate(tau, tau_max), h / substeps, substeps, m_diag, d_diag, restoring, dist, current)
-    return -1, x, state
+            slot, due = k % ring, (k + 1) % ring
+            for i in range(n):
+                for c in range(6):
+                    tau_ring[slot, i, c] = tau[i, c]
+                    applied[i, c] = tau_ring[due, i, c] if k + 1 >= ring else 0.0
+            act = applied
+        for i in range(n):
+            for c in range(6):
+                rec_eta[k, i, c] = x[i, c]
+                rec_nu[k, i, c] = x[i, 6 + c]
+                rec_tau[k, i, c] = act[i, c]
+                rec_vhat[k, i, c] = state[i, S_VHAT + c]
+                rec_vartheta[k, i, c] = state[i, S_VARTHETA + c]
+                rec_etad[k, i, c] = ref[i, 0, c]
+            if record_theta:
+                for c in range(24):
+                    rec_theta[k, i, c] = state[i, S_THETA + c]
+        if check_divergence(x, act, ref, DIVERGENCE_LIMIT):
+            return k
+        saturate_into(act, tau_max, limited)
+        rk4_hold_into(t, x, limited, h / substeps, substeps, m_diag, d_diag, restoring, dist, current, stages)
+    return -1
+
+
+def _buffers(*, n: int, maxdeg: int) -> tuple:
+    """`_run_loop`'s scratch: ke, kn, w (its neighbour view), tau, applied, limited (N x 6), ref
+    (N x 3 x 6), diag, work (one agent's), stages (RK4)."""
+    return (np.empty((maxdeg, 6)), np.empty((maxdeg, 6)), np.empty(maxdeg), np.empty((n, 6)), np.empty((n, 6)),
+            np.empty((n, 6)), np.empty((n, 3, 6)), np.empty(DIAG_SIZE), np.empty(WORK_SIZE), np.empty((5, n, 12)))
 
 
 def _neighbour_lists(adjacency: np.ndarray, delta: np.ndarray, *, plan, stale: bool):
@@ -236,6 +264,7 @@ def simulate(
         newest = plan.newest if plan is not None else np.full((0, 1), -1, np.int64)
         mhist = np.empty((steps if plan is not None else 1, n, 12))
         tau_ring = np.zeros((run.input_delay + 1, n, 6))
+        bufs = _buffers(n=n, maxdeg=max(1, int(np.max(np.diff(ptr)))))
         k0 = 0
         while k0 < steps:
             k1 = min(steps, k0 + CHUNK)
@@ -243,12 +272,12 @@ def simulate(
                 k1 = min(k1, max(k0 + 1, plan.next_update(k0 + 1)))
                 plan.advance(k0=k0, k1=k1)
             noise = draw_fleet(noises, rows=k1 - k0)
-            stop, x, state = _run_loop(
+            stop = _run_loop(
                 k0, k1, h, run.substeps, x, state, run.gains, noise, traj, run.offsets, b,
                 p.m_diag, p.d_diag, p.restoring, p.tau_max, run.dist, run.current,
                 ptr, idx, wts, code, dlt, newest, mhist, kinds, timeouts,
                 rec["eta"], rec["nu"], rec["tau"], rec["e"], rec["z"], rec["v_hat"], rec["vartheta"],
-                rec["theta"], rec["eta_d"], record_theta, tau_ring,
+                rec["theta"], rec["eta_d"], record_theta, tau_ring, *bufs,
             )
             if progress is not None:
                 progress(k1 if stop < 0 else stop + 1, steps)
