@@ -13,6 +13,7 @@ sources, with the stale-callee problem above). The small functions of the hot lo
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from pathlib import Path
@@ -38,6 +39,7 @@ def _configure() -> None:
 _configure()
 
 
+@functools.cache
 def _no_refcount() -> dict:
     """numba's `_nrt=False` jit option where this numba has it, else {} (the same code, refcounted)."""
     try:
@@ -47,10 +49,13 @@ def _no_refcount() -> dict:
     return {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
 
 
-#: jit options of the allocation-free hot loops: compiled without numba's reference counting. With
-#: it, each array a compiled function hands to another costs an atomic increment and decrement per
-#: call (3-7 ns each here), which in a loop over links or agents costs more than the arithmetic.
-#: Such a function must allocate nothing, not even through a slice assignment ``a[i:j] = b``
-#: (numba may copy the source): loops of scalar assignments instead. Set after the cache directory.
-NO_REFCOUNT = _no_refcount()
-
+def __getattr__(name: str) -> dict:
+    """NO_REFCOUNT: jit options of the allocation-free hot loops, compiled without numba's reference
+    counting. With it, each array a compiled function hands to another costs an atomic increment and
+    decrement per call (3-7 ns each here), which in a loop over links or agents costs more than the
+    arithmetic. Such a function must allocate nothing, not even through a slice assignment
+    ``a[i:j] = b`` (numba may copy the source): loops of scalar assignments instead. Looked up on
+    first use (importing numba here would make ``import fleet`` load numpy)."""
+    if name == "NO_REFCOUNT":
+        return dict(_no_refcount())
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

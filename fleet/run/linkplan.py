@@ -87,7 +87,6 @@ class LinkPlan:
         self.arr1 = np.full((n_links, steps), math.inf)
         self.flags = np.zeros((n_links, steps), np.int8)
         self.loss_state = np.zeros((n_links, steps), np.int8)
-        self._best = np.full((n_links, steps), -1, np.int64)  # newest send step arriving at each sample
         self._carry = np.full(n_links, -1, np.int64)
         self.newest = np.full((n_links, steps), -1, np.int64)
         """(links, steps): the newest send step delivered to the link's receiver by sample k (-1: none)"""
@@ -114,7 +113,7 @@ class LinkPlan:
         for m, kern in enumerate(self.kernels):
             kern.run(k0=k0, k1=k1, h=self.h, arr0=self.arr0[m], arr1=self.arr1[m], flags=self.flags[m],
                      loss_state=self.loss_state[m])
-        _deliveries(self.arr0, self.arr1, self._best, self._carry, self.newest, k0, k1, self.h)
+        _deliveries(self.arr0, self.arr1, self._carry, self.newest, k0, k1, self.h)
 
     def stats(self, *, last: int) -> dict[str, dict]:
         """`LinkBus.stats()` after samples 0..last (each with its sends, then its deliveries)."""
@@ -122,22 +121,13 @@ class LinkPlan:
         t_sent = np.arange(last + 1) * self.h
         for m, (j, i) in enumerate(self.keys):
             fl = self.flags[m, : last + 1]
-            a = np.concatenate([self.arr0[m, : last + 1], self.arr1[m, : last + 1]])
-            seq = np.concatenate([np.arange(last + 1), np.arange(last + 1)])
-            copy = np.repeat([0, 1], last + 1)
-            kd = _delivery_steps(a, seq, self.h)
-            ok = kd <= last
-            a, seq, copy = a[ok], seq[ok], copy[ok]
-            order = np.lexsort((copy, seq, a))
-            a, seq = a[order], seq[order]
+            a, seq, reordered = _delivered(self.arr0[m], self.arr1[m], last, self.h)
             if seq.size:
-                prev_max = np.maximum.accumulate(np.concatenate([[-1], seq[:-1]]))
-                reordered = int(np.count_nonzero(seq < prev_max))
-                w = (a - t_sent[seq])[-STATS_WINDOW:] * 1e3
+                w = (a[-STATS_WINDOW:] - t_sent[seq[-STATS_WINDOW:]]) * 1e3
                 mean: float | None = float(w.mean())
                 p50, p99 = (float(v) for v in np.percentile(w, [50.0, 99.0]))
             else:
-                reordered, mean, p50, p99 = 0, None, None, None
+                mean, p50, p99 = None, None, None
             dropped = int(np.count_nonzero(fl & DROP_ORIG) + np.count_nonzero(fl & DROP_DUP))
             out[f"{j + 1}->{i + 1}"] = {
                 "sent": last + 1, "delivered": int(seq.size), "dropped": dropped,
@@ -160,26 +150,49 @@ def _delivery_step(a, s, h):
 
 
 @njit(cache=True)
-def _delivery_steps(a, seq, h):
-    out = np.empty(a.shape[0], np.int64)
-    for c in range(a.shape[0]):
-        out[c] = _delivery_step(a[c], seq[c], h) if math.isfinite(a[c]) else np.iinfo(np.int64).max
-    return out
+def _delivered(arr0, arr1, last, h):
+    """The copies of sends 0..last delivered by sample `last`, in delivery order: (arrival s, send
+    step) sorted by arrival, ties in send order, the original first (collected in that order, then
+    a stable sort), and how many arrived after a later send's copy (RFC 4737 reordering)."""
+    n = last + 1
+    a = np.empty(2 * n)
+    seq = np.empty(2 * n, np.int64)
+    c = 0
+    for s in range(n):
+        for x in (arr0[s], arr1[s]):
+            if math.isfinite(x) and _delivery_step(x, s, h) <= last:
+                a[c] = x
+                seq[c] = s
+                c += 1
+    order = np.argsort(a[:c], kind="mergesort")
+    a_out = a[:c][order]
+    seq_out = seq[:c][order]
+    reordered = 0
+    top = -1
+    for q in range(c):
+        if seq_out[q] < top:
+            reordered += 1
+        elif seq_out[q] > top:
+            top = seq_out[q]
+    return a_out, seq_out, reordered
 
 
 @njit(cache=True)
-def _deliveries(arr0, arr1, best, carry, newest, k0, k1, h):
-    steps = best.shape[1]
-    for m in range(best.shape[0]):
+def _deliveries(arr0, arr1, carry, newest, k0, k1, h):
+    """newest[:, k0:k1] from the arrivals of sends k0..k1-1. Beyond k1, newest holds for now the
+    newest send arriving at each sample (-1: none); up to k1 the newest delivered so far (carry:
+    that of sample k0 - 1)."""
+    steps = newest.shape[1]
+    for m in range(newest.shape[0]):
         for s in range(k0, k1):
             for a in (arr0[m, s], arr1[m, s]):
                 if math.isfinite(a) and a <= (steps - 1) * h:  # else delivered after the run's last sample
                     kd = _delivery_step(a, s, h)
-                    if kd < steps and s > best[m, kd]:
-                        best[m, kd] = s
+                    if kd < steps and s > newest[m, kd]:
+                        newest[m, kd] = s
         c = carry[m]
         for k in range(k0, k1):
-            if best[m, k] > c:
-                c = best[m, k]
+            if newest[m, k] > c:
+                c = newest[m, k]
             newest[m, k] = c
         carry[m] = c
