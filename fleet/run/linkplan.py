@@ -83,10 +83,11 @@ class LinkPlan:
         self.kernels = [LinkKernel(bus.links[key].spec, seed=link_seed(run_seed=bus.seed, src=key[0] + 1, dst=key[1] + 1))
                         for key in self.keys]
         n_links = len(self.keys)
-        self.arr0 = np.full((n_links, steps), math.inf)
-        self.arr1 = np.full((n_links, steps), math.inf)
-        self.flags = np.zeros((n_links, steps), np.int8)
-        self.loss_state = np.zeros((n_links, steps), np.int8)
+        # what each send did (`LinkKernel.run` writes every sample it runs; `stats` reads only those)
+        self.arr0 = np.empty((n_links, steps))
+        self.arr1 = np.empty((n_links, steps))
+        self.flags = np.empty((n_links, steps), np.int8)
+        self.loss_state = np.empty((n_links, steps), np.int8)
         self._carry = np.full(n_links, -1, np.int64)
         self.newest = np.full((n_links, steps), -1, np.int64)
         """(links, steps): the newest send step delivered to the link's receiver by sample k (-1: none)"""
@@ -149,11 +150,18 @@ def _delivery_step(a, s, h):
     return k
 
 
-@njit(cache=True)
 def _delivered(arr0, arr1, last, h):
     """The copies of sends 0..last delivered by sample `last`, in delivery order: (arrival s, send
     step) sorted by arrival, ties in send order, the original first (collected in that order, then
-    a stable sort), and how many arrived after a later send's copy (RFC 4737 reordering)."""
+    numpy's stable sort), and how many arrived after a later send's copy (RFC 4737 reordering)."""
+    a, seq = _collect(arr0, arr1, last, h)
+    order = np.argsort(a, kind="stable")
+    a, seq = a[order], seq[order]
+    return a, seq, _reordered(seq)
+
+
+@njit(cache=True)
+def _collect(arr0, arr1, last, h):
     n = last + 1
     a = np.empty(2 * n)
     seq = np.empty(2 * n, np.int64)
@@ -164,17 +172,19 @@ def _delivered(arr0, arr1, last, h):
                 a[c] = x
                 seq[c] = s
                 c += 1
-    order = np.argsort(a[:c], kind="mergesort")
-    a_out = a[:c][order]
-    seq_out = seq[:c][order]
-    reordered = 0
+    return a[:c], seq[:c]
+
+
+@njit(cache=True)
+def _reordered(seq):
+    count = 0
     top = -1
-    for q in range(c):
-        if seq_out[q] < top:
-            reordered += 1
-        elif seq_out[q] > top:
-            top = seq_out[q]
-    return a_out, seq_out, reordered
+    for q in range(seq.shape[0]):
+        if seq[q] < top:
+            count += 1
+        elif seq[q] > top:
+            top = seq[q]
+    return count
 
 
 @njit(cache=True)
