@@ -13,6 +13,7 @@
    policy (`fleet sim --netem` semantics: a LinkBus in sim time), compiled and on the per-sample
    Python reference path (`simulate(..., compiled=False)`); median of 3 CPU times, ratio to ideal
    (target <= 1.2x).
+5. The link kernel alone: ns per send for a few specs, and the cost of one call.
 
 Everything runs after a warm-up (numba compile or cache load). Total runtime well under 2 minutes.
 """
@@ -173,6 +174,36 @@ def links_section(sc, *, quick: bool) -> None:
           f"(timed over {min(t_end, 5.0):g} s, scaled)")
 
 
+def kernel_section(*, sends: int = 200_000) -> None:
+    """Section 5: the compiled link kernel alone (`netem.kernel.LinkKernel.run`), ns per send over one
+    call of `sends` sends (best of 5), and the cost of one call of a single send (median of 100)."""
+    import statistics
+
+    from netem.kernel import LinkKernel
+    from netem.spec import parse_netem_spec
+
+    print(f"\nlink kernel (`netem.kernel.LinkKernel.run`): ns per send ({sends} sends in one call, best of 5); "
+          "one call of one send (median of 100)")
+    out = {name: np.empty(sends) for name in ("a0", "a1")}
+    flags, state = np.zeros(sends, np.int8), np.zeros(sends, np.int8)
+    for text in ("", "delay 50ms", "delay 50ms loss 10%", LINK_CASES[2][0]):
+        spec = parse_netem_spec(text).for_link(src=1, dst=2)
+        LinkKernel(spec, seed=1).run(k0=0, k1=2, h=1e-3, arr0=out["a0"], arr1=out["a1"], flags=flags, loss_state=state)
+        best, ones = math.inf, []
+        for _ in range(5):
+            kern = LinkKernel(spec, seed=1)
+            t0 = time.perf_counter()
+            kern.run(k0=0, k1=sends, h=1e-3, arr0=out["a0"], arr1=out["a1"], flags=flags, loss_state=state)
+            best = min(best, time.perf_counter() - t0)
+        kern = LinkKernel(spec, seed=1)
+        for k in range(100):
+            t0 = time.perf_counter()
+            kern.run(k0=k, k1=k + 1, h=1e-3, arr0=out["a0"], arr1=out["a1"], flags=flags, loss_state=state)
+            ones.append(time.perf_counter() - t0)
+        print(f"{repr(text) if text else 'ideal':<70} {best / sends * 1e9:7.1f} ns/send   one call "
+              f"{statistics.median(ones) * 1e6:5.1f} us")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter scaling runs")
@@ -223,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"per-vessel-step CPU cost N = 64 / N = 4: {per_vessel[64] / per_vessel[4]:.2f}x  (target <= 1.2x)")
 
     links_section(sc, quick=args.quick)
+    kernel_section()
 
     base_wall, base_cpu = numpy_baseline(4)
     eng_wall, eng_cpu = per_step_4
