@@ -126,10 +126,11 @@ class AgentNode:
         self.form_dec = wire.Decoder(wire.Formation)
         me1 = i + 1
         self.state_key = keys.plant_state(run=self.rid, vessel=me1)
-        # a hub's lockstep run: each bundle carries this vessel's state (wire.PoseBundle.state), one
-        # message per step; the plant's own key is for the viewer and the recorder
-        self.hub_lockstep = opts.hub and self.mode == "lockstep"
-        if not self.hub_lockstep:
+        # with a hub each sample's state comes in a bundle (wire.PoseBundle.state) with what the links
+        # deliver then: one message per sample; the plant's own key is for the viewer and the recorder
+        self.hub = opts.hub
+        self._rt_ahead: wire.VesselState | None = None  # realtime hub: a state seen while awaiting poses
+        if not self.hub:
             session.declare_subscriber(self.state_key, self.state_in)
         session.declare_subscriber(keys.pose_rx(run=self.rid, vessel=me1), self.rx_in)
         self.form_key = keys.formation(run=self.rid)  # read at every step: built once
@@ -192,6 +193,10 @@ class AgentNode:
         b = self.rx_dec.decode(payload)
         if b is not None and b.dst == self.me + 1:
             self._bundle(b)
+            st = b.state  # a hub's realtime bundle: this vessel's state of a sample, the newest kept
+            if (self.hub and self.mode == "realtime" and st is not None and st.vessel == self.me + 1
+                    and (self._rt_ahead is None or st.step > self._rt_ahead.step)):
+                self._rt_ahead = st
 
     def _bundle(self, bundle: wire.PoseBundle) -> None:
         now = time.time()
@@ -356,7 +361,7 @@ class AgentNode:
         return 0
 
     def run_lockstep(self) -> int:
-        if self.hub_lockstep:
+        if self.hub:
             return self.run_lockstep_hub()
         k = 0
         while not self.stop:
@@ -376,6 +381,28 @@ class AgentNode:
             k += 1
         return 0
 
+    def _next_state_rt(self, *, timeout: float) -> tuple[bool, wire.VesselState | None]:
+        """Realtime: (anything came within timeout s, the newest state that came), the neighbours'
+        poses that came with it taken in. Without a hub the plant's state key; with one, the bundles
+        (a state comes in the bundle of what the links deliver at its sample)."""
+        if not self.hub:
+            if not self.state_in.wait(timeout=timeout):
+                return False, None
+            payload = self.state_in.get(self.state_key)
+            for _, p in self.rx_in.drain():
+                self._rx(p)
+            return True, None if payload is None else self.state_dec.decode(payload)
+        st, self._rt_ahead = self._rt_ahead, None
+        if st is not None:
+            return True, st
+        item = self.rx_in.get(timeout=timeout)
+        if item is None:
+            return False, None
+        for payload in (item[1], *(p for _, p in self.rx_in.drain())):
+            self._rx(payload)  # keeps the newest state in _rt_ahead
+        st, self._rt_ahead = self._rt_ahead, None
+        return True, st
+
     def run_realtime(self) -> int:
         """Paced by the plant's clock: each new VesselState (one per control period) is answered at
         once, so tau_k reaches the plant within the period it is meant for. Period jitter is the
@@ -384,16 +411,11 @@ class AgentNode:
         last_step = -1
         last_t = None
         while not self.stop:
-            if not self.state_in.wait(timeout=1.5 * h):
+            came, st = self._next_state_rt(timeout=1.5 * h)
+            if not came:
                 if last_t is not None:
                     self.missed += 1
                 continue
-            payload = self.state_in.get(self.state_key)
-            for _, p in self.rx_in.drain():
-                self._rx(p)
-            if payload is None:
-                continue
-            st = self.state_dec.decode(payload)
             if st is None or st.step <= last_step:
                 continue
             if st.wall > 0:

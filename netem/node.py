@@ -176,15 +176,17 @@ class NetemNode:
         members (the plant decides who is in, as its Membership messages tell a netem node of its
         own), and a pose sent again is a repeat (its agent's bundle is sent again, as for a repeated
         pose). In realtime the poses enter the links at the wall time of the hand-over: the
-        vessel's measurement goes out when it is made, as long as the plant serves the vessel."""
+        vessel's measurement goes out when it is made, as long as the plant serves the vessel; and
+        each served agent's state goes out in the bundle of what its links deliver then (one message
+        per agent and sample, `run_realtime`)."""
         wall = time.time()
         poses = [wire.pose_of(st, wall=wall) for st in states]
-        if self.mode == "lockstep" and not again:  # the step whole: poses, members and positions
+        if not again:  # the step whole: poses, states (lockstep: members and positions too)
+            if self.mode == "realtime" and self.state_sub is not None:  # the newest positions (acoustic)
+                for st in states:
+                    self.state_in.put("", st)
             self.tx_in.put("", (step, poses, states))
             return
-        if self.mode == "realtime" and self.state_sub is not None:  # the newest positions (acoustic)
-            for st in states:
-                self.state_in.put("", st)
         for p in poses:
             self.tx_in.put("", p)
 
@@ -390,20 +392,30 @@ class NetemNode:
             if self.state_sub is not None:
                 self._drain_states(lockstep=False)
                 self.bus.set_positions(positions=self.positions)
+            served: dict[int, wire.VesselState] = {}  # the hub's agents: dst -> its state handed over now
             for _, payload in items:
-                p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
-                if p is not None and 1 <= p.src <= self.n:
-                    self.k = max(self.k, p.step)
-                    self._faults_due(sim_t=self.k * self.run.h, bus_t=now)
-                    self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
+                if isinstance(payload, tuple):  # (step, poses, states) from the plant (take_states)
+                    batch = payload[1]
+                    served.update((st.vessel - 1, st) for st in payload[2] if 1 <= st.vessel <= self.n)
+                else:
+                    p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
+                    batch = [] if p is None else [p]
+                for p in batch:
+                    if 1 <= p.src <= self.n:
+                        self.k = max(self.k, p.step)
+                        self._faults_due(sim_t=self.k * self.run.h, bus_t=now)
+                        self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
             live = {a - 1 for a in self.live.agents()}
             self._configs(step=None, t=now, positions_ok=self.state_sub is not None and live <= self.fresh)
             for dst in range(self.n):
                 ds = self.bus.deliver(dst=dst, t=now)
-                if ds:
+                st = served.get(dst)
+                if ds or st is not None:
                     poses = tuple(d.payload[2] for d in ds)
-                    self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(
-                        dst=dst + 1, step=max(p.step for p in poses), t=max(p.t for p in poses), poses=poses)))
+                    step = st.step if st is not None else max(p.step for p in poses)
+                    t = st.t if st is not None else max(p.t for p in poses)
+                    self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses,
+                                                                      state=st)))
             self._stats()
         self._stats(force=True)
         return 0

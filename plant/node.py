@@ -295,7 +295,7 @@ class PlantNode:
             missing = sorted(need - self.live.snapshot())
             print(f"fleet plant: nodes not live after {self.opts.start_timeout:.0f} s: {missing}", file=sys.stderr)
             return False
-        if self.state_sink is not None and self.mode == "lockstep":  # a hub's: each bundle carries its state
+        if self.state_sink is not None:  # a hub's: each bundle carries its state (lockstep and realtime)
             return True
         if not wait_matching(self.pubs, timeout=10.0, stop=self.stop):
             print("fleet plant: no subscriber of the vessels' states after 10 s", file=sys.stderr)
