@@ -392,11 +392,11 @@ class NetemNode:
             if self.state_sub is not None:
                 self._drain_states(lockstep=False)
                 self.bus.set_positions(positions=self.positions)
-            served: dict[int, wire.VesselState] = {}  # the hub's agents: dst -> its state handed over now
+            served: list[wire.VesselState] = []  # the hub's agents' states handed over since the last turn
             for _, payload in items:
                 if isinstance(payload, tuple):  # (step, poses, states) from the plant (take_states)
                     batch = payload[1]
-                    served.update((st.vessel - 1, st) for st in payload[2] if 1 <= st.vessel <= self.n)
+                    served.extend(st for st in payload[2] if 1 <= st.vessel <= self.n)
                 else:
                     p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
                     batch = [] if p is None else [p]
@@ -407,15 +407,17 @@ class NetemNode:
                         self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
             live = {a - 1 for a in self.live.agents()}
             self._configs(step=None, t=now, positions_ok=self.state_sub is not None and live <= self.fresh)
+            for st in served:  # every state its own bundle (two of one agent if this turn came late:
+                dst = st.vessel - 1  # the agent, not this node, keeps the newest, as from the plant's key)
+                poses = tuple(d.payload[2] for d in self.bus.deliver(dst=dst, t=now))
+                self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(dst=st.vessel, step=st.step, t=st.t, poses=poses,
+                                                                  state=st)))
             for dst in range(self.n):
                 ds = self.bus.deliver(dst=dst, t=now)
-                st = served.get(dst)
-                if ds or st is not None:
+                if ds:
                     poses = tuple(d.payload[2] for d in ds)
-                    step = st.step if st is not None else max(p.step for p in poses)
-                    t = st.t if st is not None else max(p.t for p in poses)
-                    self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses,
-                                                                      state=st)))
+                    self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(
+                        dst=dst + 1, step=max(p.step for p in poses), t=max(p.t for p in poses), poses=poses)))
             self._stats()
         self._stats(force=True)
         return 0
