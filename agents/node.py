@@ -10,7 +10,6 @@ host clock) and reports p99 / p50 in its telemetry.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -23,6 +22,7 @@ from fleet.run.closedloop import reference_all
 from fleet.transport.nodeutil import StopFlag, lose_once_from_env, wait_matching
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.foundation.reference import pack
+from fleet.foundation.window import DelayWindow
 from fleet.run.runspec import run_spec_from_args, stale_from_run
 from fleet.run.scenario import ScenarioError
 from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
@@ -38,55 +38,6 @@ FRESH_WAIT = 0.4
 #: at start: how long to wait for the plant's reply with the run's newest Formation, s (it answers in
 #: milliseconds; with no plant up yet, or no Formation, the query ends at once with no reply)
 FORMATION_FETCH_S = 5.0
-
-
-class DelayWindow:
-    """Wall one-way delays (s) of one link (or any non-negative timing), the newest ``size`` of them in
-    a preallocated ring, and how many in all. Quantiles are np.percentile's (linear interpolation),
-    from a partial sort of the window: a p50/p99 summary of 2000 samples costs ~10 us here, against
-    130 us for np.percentile of a deque (three windows per telemetry message: 20 % of an agent's busy
-    time in lockstep)."""
-
-    __slots__ = ("_buf", "_next", "count")
-
-    def __init__(self, size: int = TIMING_WINDOW) -> None:
-        self._buf = np.empty(int(size))
-        self._next = 0
-        self.count = 0
-
-    def add(self, delay_s: float) -> None:
-        """One sample, s (a negative one, clock skew between hosts, counts as 0)."""
-        self._buf[self._next] = max(0.0, delay_s)
-        self._next = (self._next + 1) % self._buf.size
-        self.count += 1
-
-    def __len__(self) -> int:
-        return min(self.count, self._buf.size)
-
-    def quantiles(self, *, percents: tuple[float, ...]) -> tuple[float, ...]:
-        """The window's percentiles (0..100), s, as ``np.percentile(window, percents)``; () when empty."""
-        n = len(self)
-        if n == 0:
-            return ()
-        where = []  # numpy's "linear" method, step by step in the same float64 operations
-        for p in percents:
-            pos = (n - 1) * (p / 100.0)
-            lo = math.floor(pos)
-            where.append((lo, min(lo + 1, n - 1), pos - lo))
-        srt = np.partition(self._buf[:n], sorted({k for lo, hi, _ in where for k in (lo, hi)}))
-        out = []
-        for lo, hi, frac in where:
-            below, above = float(srt[lo]), float(srt[hi])
-            diff = above - below
-            out.append(above - diff * (1.0 - frac) if frac >= 0.5 else below + diff * frac)
-        return tuple(out)
-
-    def summary(self) -> tuple[float, float, int] | None:
-        """(p50 ms, p99 ms, samples so far), or None before the first sample."""
-        if not self.count:
-            return None
-        p50, p99 = self.quantiles(percents=(50.0, 99.0))
-        return p50 * 1e3, p99 * 1e3, self.count
 
 
 class AgentNode:
@@ -138,13 +89,13 @@ class AgentNode:
         self.tx_pub = declare_lockstep_publisher(session, keys.pose_tx(run=self.rid, vessel=me1))
         self.tau_pub = declare_lockstep_publisher(session, keys.control(run=self.rid, vessel=me1))
         self.tel_pub = session.declare_publisher(keys.telemetry(run=self.rid, vessel=me1))
-        self.lateness = DelayWindow()  # realtime: |interval between samples - k h|, s
-        self.latency = DelayWindow()  # realtime: plant's state publication -> this tau, s
+        self.lateness = DelayWindow(TIMING_WINDOW)  # realtime: |interval between samples - k h|, s
+        self.latency = DelayWindow(TIMING_WINDOW)  # realtime: plant's state publication -> this tau, s
         self.missed = 0
         self.ticks = 0
         self.last_tel = 0.0
-        self.link_delay = {j: DelayWindow() for j in range(n) if j != i}  # j -> wall delay of link j->me
-        self.state_delay = DelayWindow()  # plant -> me
+        self.link_delay = {j: DelayWindow(TIMING_WINDOW) for j in range(n) if j != i}  # j -> wall delay of link j->me
+        self.state_delay = DelayWindow(TIMING_WINDOW)  # plant -> me
 
     @property
     def dropped(self) -> int:

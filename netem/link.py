@@ -96,6 +96,7 @@ from .models import (
     Reorderer,
 )
 from .spec import GilbertElliottLoss, LinkSpec, RandomLoss, StateLoss
+from fleet.foundation.window import DelayWindow, percentiles
 
 __all__ = ["Delivery", "LinkStats", "Link", "link_seed", "STATS_WINDOW"]
 
@@ -236,7 +237,7 @@ class Link:
         self._counter = 0
         self._sent = self._delivered = self._dropped = self._duplicated = self._reordered = 0
         self._max_seq = 0
-        self._window: deque[float] = deque(maxlen=int(stats_window))
+        self._window = DelayWindow(int(stats_window))  # the newest deliveries' delays, s
         self._tail = -math.inf
         self._loss: CorrelatedBernoulli | GilbertElliott | FourStateMarkov | None = None
         self._delay = DelayModel(delay_s=0.0, jitter_s=0.0, rng=self._rand["delay"])
@@ -508,7 +509,7 @@ class Link:
             return []
         out: list[Delivery] = []
         pop = heapq.heappop
-        window = self._window.append
+        window = self._window.add
         max_seq = self._max_seq
         reordered = 0
         revoked = self._revoked
@@ -546,9 +547,9 @@ class Link:
     def stats(self) -> LinkStats:
         """A snapshot of the statistics (costs O(window) for the percentiles)."""
         if self._window:
-            w = np.fromiter(self._window, dtype=float, count=len(self._window)) * 1e3
+            w = self._window.values() * 1e3
             mean: float | None = float(w.mean())
-            p50, p99 = (float(v) for v in np.percentile(w, [50.0, 99.0]))
+            p50, p99 = percentiles(w, percents=(50.0, 99.0))
         else:
             mean = p50 = p99 = None
         loss = self._loss

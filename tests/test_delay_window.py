@@ -1,4 +1,4 @@
-"""agents.node.DelayWindow: the agent's rolling delay and timing windows (link delays, state delay,
+"""fleet.foundation.window.DelayWindow: the agent's rolling delay and timing windows (link delays, state delay,
 period jitter, state-to-tau latency in the telemetry and `fleet run --json`).
 
 Its quantiles must be np.percentile's of the newest `size` samples, exactly (a partial sort
@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.node import DelayWindow
+from fleet.foundation.window import DelayWindow, percentiles
 
 PERCENTS = (0.0, 1.0, 50.0, 90.0, 99.0, 99.9, 100.0)
 
@@ -38,3 +38,23 @@ def test_summary_in_ms_counts_everything_and_clips_negative_delays():
     assert n == 6
     assert p50 == float(np.percentile([0.0, 0.004, 0.010, 0.020], 50) * 1e3)
     assert p99 == float(np.percentile([0.0, 0.004, 0.010, 0.020], 99) * 1e3)
+
+
+@settings(max_examples=100, deadline=None)
+@given(samples=st.lists(st.floats(min_value=0.0, max_value=10.0, allow_nan=False), min_size=1, max_size=60),
+       size=st.integers(min_value=1, max_value=20))
+def test_values_are_the_newest_samples_oldest_first(samples, size):
+    """What `netem.link.Link.stats` reads: the mean of the window in delivery order must be the
+    mean of the deque it replaced, so the order matters too."""
+    w = DelayWindow(size)
+    for x in samples:
+        w.add(x)
+    assert np.array_equal(w.values(), np.asarray(samples[-size:]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(values=st.lists(st.floats(min_value=-1e6, max_value=1e6, allow_nan=False), min_size=0, max_size=80))
+def test_percentiles_are_numpys_bit_for_bit(values):
+    a = np.asarray(values, dtype=float)
+    got = percentiles(a, percents=PERCENTS)
+    assert got == (tuple(float(v) for v in np.percentile(a, PERCENTS)) if a.size else ())
