@@ -107,10 +107,12 @@ class Watch:
 @pytest.mark.parametrize("layout", [[], ["--hub"]], ids=["three", "hub"])
 def test_sigkill_agent_mid_run(tmp_path, layout):
     """SIGKILL of agent 3 in lockstep: its token goes and the barrier moves on without it within 1 s
-    (with the hub, the plant's served agents are the netem node's members: the same bound)."""
+    (with the hub, the plant's served agents are the netem node's members: the same bound).
+    Paced at 2x real time: the watcher here reads the step of the kill from the states it receives,
+    and an unpaced hub run (~800 steps/s) outruns a watcher on a busy machine by tens of steps."""
     t_end, rate = 8.0, 100
     args = [str(PAPER), "--t-end", str(t_end), "--control-rate", str(rate), "--seed", "7", "--json",
-            "--trace", str(tmp_path / "run.npz"), *layout]
+            "--pace", "2", "--trace", str(tmp_path / "run.npz"), *layout]
     with fleet_run(args, tmp_path, tag="kill") as fr:
         fr.wait_ready()
         with zenoh_client(fr.endpoint) as s:
