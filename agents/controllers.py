@@ -25,13 +25,12 @@ from agents.consensus import consensus_error_into, virtual_control_into
 from agents.estimator import estimator_step_into
 from agents.regressor import regressor_rows_into
 from agents.shunting import sat_into, shunting_step_into
+from agents.packing import DVD_MODES, LAWS, initial_state, pack_gains  # noqa: F401  (their old home)
 from agents.vectors import DIAG, GAINS, STATE
 from fleet._numba_cache import NO_REFCOUNT
 
 __doc__ = (__doc__ or "").replace("{tables}", "\n\n".join(v.table() for v in (GAINS, STATE, DIAG)))
 
-LAWS = {"blc": 0, "lc": 1, "lsmc": 2}
-DVD_MODES = {"analytic": 0, "filtered": 1}
 
 # gains: offsets of the entries of GAINS (agents.vectors)
 G_L, G_P, G_K1, G_K2 = (GAINS.offset(n) for n in ("L", "P", "K1", "K2"))
@@ -60,34 +59,6 @@ DIAG_SIZE = DIAG.size
 W_PHI, W_EDOT, W_VDDOT, W_ROB = 0, 24, 30, 36
 #: floats of scratch `agent_step_into` takes
 WORK_SIZE = 42
-
-
-def pack_gains(
-    *,
-    l_gain: np.ndarray,
-    p_gain: np.ndarray,
-    k1: np.ndarray,
-    k2: np.ndarray,
-    law: str,
-    shunt_a: float = GAINS.default("shunt_a"),
-    shunt_b: float = GAINS.default("shunt_b"),
-    shunt_d: float = GAINS.default("shunt_d"),
-    sat_width: float = GAINS.default("sat_width"),
-    gain_floor: float = GAINS.default("gain_floor"),
-    dvd: str = "analytic",
-    dvd_tau: float = GAINS.default("dvd_tau"),
-    tau_max: float = GAINS.default("tau_max"),
-) -> np.ndarray:
-    """One agent's gain row (GAIN_SIZE,), `GAINS.pack` with the law and v^d' mode by name. Units
-    and defaults: the GAINS table (module docstring)."""
-    return GAINS.pack(L=l_gain, P=p_gain, K1=k1, K2=k2, law=LAWS[law], shunt_a=shunt_a, shunt_b=shunt_b,
-                      shunt_d=shunt_d, sat_width=sat_width, gain_floor=gain_floor, dvd=DVD_MODES[dvd],
-                      dvd_tau=dvd_tau, tau_max=tau_max)
-
-
-def initial_state(*, theta0: np.ndarray) -> np.ndarray:
-    """One agent's state row before its first sample (v_hat is set from the first measurement)."""
-    return STATE.pack(theta=theta0)
 
 
 @njit(cache=True)

@@ -8,8 +8,8 @@ resolved, and `importlib.import_module("x")` / `__import__("x")` with a constant
 (b) the numerics (agents/ and plant/ but their nodes, the netem models, the foundation, the shared
     compiled closed-loop pieces) import no zenoh, viser, clock, socket or file-I/O module, and no
     transport, recording, node, viewer or application module of the project;
-(c) the foundation (fleet/foundation/) imports nothing of the project (fleet._numba_cache, which
-    points numba's cache, aside);
+(c) the foundation (fleet/foundation/) imports nothing of the project but the foundation itself
+    (and fleet._numba_cache, which points numba's cache);
 (d) plant/ imports nothing of agents/;
 (f) the applications' pure models (viewer/state.py, viewer/validate.py) import no zenoh, viser,
     clock, socket or file-I/O module and none of the viewer's wiring or drawing;
@@ -51,7 +51,7 @@ IO_MODULES = ("zenoh", "viser", "time", "socket", "io", "pathlib", "os", "shutil
 #: ... nor the project's transport, recording, nodes, viewer or applications
 IO_PROJECT = ("fleet.transport", "fleet.run.recording", "fleet.nodes", "agents.node", "plant.node", "netem.node",
               *APPLICATIONS)
-FOUNDATION_MAY_IMPORT = ("fleet._numba_cache",)
+FOUNDATION_MAY_IMPORT = ("fleet._numba_cache", "fleet.foundation")
 #: applications' pure models: the viewer's state and input validation (tested without a session)
 PURE_MODELS = ("viewer/state.py", "viewer/validate.py")
 #: ... which use no network, web server, clock, file or process (a lock is allowed: GUI threads)

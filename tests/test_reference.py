@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from fleet.foundation.reference import KINDS, Trajectory, evaluate, pack, reference_eval
+from fleet.foundation.reference import KINDS, Trajectory, evaluate, pack
+from fleet.foundation.reference_kernel import reference_eval
 
 EPS = np.finfo(float).eps
 

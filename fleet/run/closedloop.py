@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fleet.foundation.reference import reference_eval_into
+from fleet.foundation.reference_kernel import reference_eval_into
 
 #: |eta - eta^d| or |nu| above this counts as divergence (m, rad, m/s)
 DIVERGENCE_LIMIT = 1e4

@@ -20,7 +20,7 @@ from typing import Literal
 import msgspec
 import numpy as np
 
-from agents.controllers import initial_state, pack_gains
+from agents.packing import initial_state, pack_gains
 from agents.vectors import GAINS
 from fleet.foundation.formation import laplacian, slot_offsets, undirected_edges
 from fleet.foundation.reference import Trajectory

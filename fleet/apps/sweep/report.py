@@ -72,6 +72,21 @@ def _grid_matrix(agg: list[dict], *, axes: list[Axis], controller: str, key: str
     return np.array([[float(np.mean(c)) if c else np.nan for c in row] for row in acc])
 
 
+def _panel_geometry(*, nx: int, ny: int, panels: int, ylabels: list[str]) -> dict[str, float]:
+    """A heatmap figure's fixed layout, in inches: the panels' size, the margins and the colour bar.
+
+    Laid out by hand rather than by matplotlib's constrained layout, which cost 0.25 s per figure
+    (two measuring draws); the margins follow the longest y tick label (~0.075 in per character at
+    10 pt) and leave room for the two-line title, the panel titles and the colour bar's label."""
+    left = 0.55 + 0.075 * max((len(t) for t in ylabels), default=1)
+    pw, ph = 0.9 * nx + 0.6, 0.55 * ny + 0.2
+    gap, bottom, top, bar, right = left, 0.62, 0.78, 0.2, 1.05
+    width = max(6.0, left + panels * pw + (panels - 1) * gap + 0.25 + bar + right)
+    pw = (width - left - (panels - 1) * gap - 0.25 - bar - right) / panels  # a wide figure: wider panels
+    return {"width": width, "height": bottom + ph + top, "left": left, "bottom": bottom, "pw": pw, "ph": ph,
+            "gap": gap, "bar": bar}
+
+
 def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: Path, title: str) -> list[Path]:
     """The PNG heatmaps; returns their paths."""
     import matplotlib
@@ -80,6 +95,7 @@ def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: 
     import matplotlib.pyplot as plt
     import numpy as np
     from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.ticker import FuncFormatter, NullFormatter
 
     files = []
     xa = axes[0] if axes else None
@@ -89,28 +105,31 @@ def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: 
         key = "divergence_rate" if metric is None else f"{metric}_mean"
         mats = [_grid_matrix(agg, axes=axes, controller=c, key=key) for c in controllers]
         allv = np.concatenate([m[np.isfinite(m)] for m in mats]) if mats else np.array([])
+        log = False
         if metric is None:
             norm, cmap = Normalize(0.0, 1.0), "Reds"
         elif allv.size and allv.min() > 0 and allv.max() / allv.min() > 20:
-            norm, cmap = LogNorm(allv.min(), allv.max()), "viridis"
+            norm, cmap, log = LogNorm(allv.min(), allv.max()), "viridis", True
         else:
             hi = float(allv.max()) if allv.size else 1.0
             norm, cmap = Normalize(0.0, hi if hi > 0 else 1.0), "viridis"
         nx = mats[0].shape[1] if mats else 1
         ny = mats[0].shape[0] if mats else 1
-        width = max(6.0, 1.0 + (0.9 * nx + 1.4) * len(controllers))
-        fig, axs = plt.subplots(1, len(controllers), figsize=(width, 2.2 + 0.55 * ny), squeeze=False,
-                                layout="constrained")
+        g = _panel_geometry(nx=nx, ny=ny, panels=len(controllers), ylabels=list(ya.values) if ya else [""])
+        fig = plt.figure(figsize=(g["width"], g["height"]))
+        fw, fh = g["width"], g["height"]
         im = None
-        for ax, c, mat in zip(axs[0], controllers, mats):
-            cm = plt.get_cmap(cmap).with_extremes(bad="0.85")
+        cm = plt.get_cmap(cmap).with_extremes(bad="0.85")
+        for i, (c, mat) in enumerate(zip(controllers, mats)):
+            x0 = g["left"] + i * (g["pw"] + g["gap"])
+            ax = fig.add_axes((x0 / fw, g["bottom"] / fh, g["pw"] / fw, g["ph"] / fh))
             im = ax.imshow(np.ma.masked_invalid(mat), origin="lower", aspect="auto", cmap=cm, norm=norm)
             for iy in range(mat.shape[0]):
                 for ix in range(mat.shape[1]):
                     v = mat[iy, ix]
                     if np.isfinite(v):
-                        r, g, b_, _ = cm(norm(v))
-                        color = "k" if 0.299 * r + 0.587 * g + 0.114 * b_ > 0.5 else "w"
+                        r, gr, b_, _ = cm(norm(v))
+                        color = "k" if 0.299 * r + 0.587 * gr + 0.114 * b_ > 0.5 else "w"
                         txt = f"{v:.0%}" if metric is None else f"{v:.3g}"
                     else:
                         color, txt = "k", "n/a"
@@ -121,11 +140,16 @@ def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: 
             ax.set_xlabel(xa.name if xa else "")
             ax.set_ylabel(ya.name if ya else "")
         if im is not None:
-            fig.colorbar(im, ax=axs[0].tolist(), label=label, shrink=0.9)
+            x0 = g["left"] + len(controllers) * (g["pw"] + g["gap"]) - g["gap"] + 0.25
+            cax = fig.add_axes((x0 / fw, (g["bottom"] + 0.05 * g["ph"]) / fh, g["bar"] / fw, 0.9 * g["ph"] / fh))
+            cb = fig.colorbar(im, cax=cax, label=label)
+            if log:  # plain numbers, not 10^k (mathtext), on the log bar
+                cb.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+                cb.ax.yaxis.set_minor_formatter(NullFormatter())
         sub = f"{title}; mean over seeds" + (f" and {', '.join(rest)}" if rest else "")
         if metric is not None:
             sub += "; non-diverged runs (grey: none)"
-        fig.suptitle(f"{label}\n{sub}", fontsize=9)
+        fig.suptitle(f"{label}\n{sub}", fontsize=9, y=1.0 - 0.08 / fh, va="top")
         p = out / f"heatmap_{name}.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
