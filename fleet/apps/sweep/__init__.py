@@ -83,6 +83,7 @@ import argparse
 import hashlib
 import json
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -94,6 +95,7 @@ from fleet.apps.sweep.executors import (  # noqa: F401
     _run_pool,
     _run_serial,
     _SigintGuard,
+    started_pool,
 )
 from fleet.apps.sweep.grid import (  # noqa: F401
     AXIS_NAMES,
@@ -107,7 +109,7 @@ from fleet.apps.sweep.grid import (  # noqa: F401
     recording_path,
     task_id,
 )
-from fleet.apps.sweep.report import HEATMAPS, aggregate, heatmaps, write_summary  # noqa: F401
+from fleet.apps.sweep.report import HEATMAPS, aggregate, heatmaps, load_plotting, write_summary  # noqa: F401
 from fleet.apps.sweep.store import (  # noqa: F401
     RESULTS_CSV,
     RESULTS_JSONL,
@@ -261,6 +263,16 @@ def _check_identity(out: Path, ident: dict) -> None:
 
 def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> SweepOutcome:
     """Run (or resume) a sweep; writes DIR's files. task_fn(task) -> row (for tests: a crashing task)."""
+    # in-process workers boot while the tasks are built (a lockstep cell's worker needs no engine)
+    pool = started_pool(cfg.jobs) if cfg.jobs > 1 and not cfg.cluster and cfg.engine == "inprocess" else None
+    try:
+        return _run_sweep(cfg, task_fn=task_fn, log=log, pool=pool)
+    finally:
+        if pool is not None:  # (unused: bad options, or every task already done; else _run_pool closed it)
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _run_sweep(cfg: SweepConfig, *, task_fn: TaskFn, log, pool) -> SweepOutcome:
     log = log or (lambda msg: print(msg, file=sys.stderr))
     tasks, info = build_tasks(cfg)
     out = Path(cfg.out)
@@ -306,6 +318,8 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
             bar.update(1)
 
     interrupted = False
+    if cfg.plots and todo and cfg.jobs > 1:  # matplotlib's import while the workers run (the parent waits)
+        threading.Thread(target=load_plotting, name="load-plotting", daemon=True).start()
     try:
         if not todo:
             pass
@@ -314,7 +328,7 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
         elif cfg.jobs == 1:
             _run_serial(todo, task_fn, emit)
         else:
-            _run_pool(todo, task_fn, emit, cfg.jobs)
+            _run_pool(todo, task_fn, emit, cfg.jobs, pool=pool)
     except KeyboardInterrupt:
         interrupted = True
     finally:

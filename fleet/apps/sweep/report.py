@@ -87,11 +87,18 @@ def _panel_geometry(*, nx: int, ny: int, panels: int, ylabels: list[str]) -> dic
             "gap": gap, "bar": bar}
 
 
-def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: Path, title: str) -> list[Path]:
-    """The PNG heatmaps; returns their paths."""
+def load_plotting() -> None:
+    """Import matplotlib (Agg) and pyplot, ~0.5 s: `heatmaps` does it, and a sweep does it in a
+    thread while its workers run, where the parent process would otherwise wait idle."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401
+
+
+def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: Path, title: str) -> list[Path]:
+    """The PNG heatmaps; returns their paths."""
+    load_plotting()
     import matplotlib.pyplot as plt
     import numpy as np
     from matplotlib.colors import LogNorm, Normalize
