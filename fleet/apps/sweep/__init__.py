@@ -95,7 +95,6 @@ from fleet.apps.sweep.executors import (  # noqa: F401
     _run_pool,
     _run_serial,
     _SigintGuard,
-    started_pool,
 )
 from fleet.apps.sweep.grid import (  # noqa: F401
     AXIS_NAMES,
@@ -263,16 +262,6 @@ def _check_identity(out: Path, ident: dict) -> None:
 
 def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> SweepOutcome:
     """Run (or resume) a sweep; writes DIR's files. task_fn(task) -> row (for tests: a crashing task)."""
-    # in-process workers boot while the tasks are built (a lockstep cell's worker needs no engine)
-    pool = started_pool(cfg.jobs) if cfg.jobs > 1 and not cfg.cluster and cfg.engine == "inprocess" else None
-    try:
-        return _run_sweep(cfg, task_fn=task_fn, log=log, pool=pool)
-    finally:
-        if pool is not None:  # (unused: bad options, or every task already done; else _run_pool closed it)
-            pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _run_sweep(cfg: SweepConfig, *, task_fn: TaskFn, log, pool) -> SweepOutcome:
     log = log or (lambda msg: print(msg, file=sys.stderr))
     tasks, info = build_tasks(cfg)
     out = Path(cfg.out)
@@ -328,7 +317,7 @@ def _run_sweep(cfg: SweepConfig, *, task_fn: TaskFn, log, pool) -> SweepOutcome:
         elif cfg.jobs == 1:
             _run_serial(todo, task_fn, emit)
         else:
-            _run_pool(todo, task_fn, emit, cfg.jobs, pool=pool)
+            _run_pool(todo, task_fn, emit, cfg.jobs)
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -78,36 +78,15 @@ def _pool(workers: int):
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
 
 
-def warm_worker() -> None:
-    """A worker's start-up before its first task: the engine's modules and numba's code generator
-    (its first call loads numba's registries and, through its BLAS check, scipy.linalg: ~1 s)."""
-    import fleet.run.engine  # noqa: F401
-    from fleet.foundation.kinematics import rotation_zyx
-
-    rotation_zyx(0.1, 0.2, 0.3)
-
-
-def started_pool(jobs: int):
-    """A pool of ``jobs`` workers already starting (`warm_worker`), for `_run_pool`: a sweep starts
-    it before it reads the scenario and builds its tasks (~0.4 s), which the workers' own start-up
-    then overlaps. The caller shuts it down if it goes unused."""
-    ex = _pool(jobs)
-    for _ in range(jobs):
-        ex.submit(warm_worker)
-    return ex
-
-
-def _run_pool(tasks: list[Task], fn: TaskFn, emit: Callable[[Task, dict], None], jobs: int, *,
-              pool=None) -> None:
-    """Local worker processes, at most 2 x jobs tasks in flight; survives a worker's death.
-    ``pool``: workers to start with (`started_pool`), else new ones."""
+def _run_pool(tasks: list[Task], fn: TaskFn, emit: Callable[[Task, dict], None], jobs: int) -> None:
+    """Local worker processes, at most 2 x jobs tasks in flight; survives a worker's death."""
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
     queue = list(reversed(tasks))
     window = 2 * jobs
     suspects: list[Task] = []
-    ex = pool if pool is not None else _pool(jobs)
+    ex = _pool(jobs)
     inflight: dict = {}
     sig = _SigintGuard(defer=False).__enter__()
     try:
