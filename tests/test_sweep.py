@@ -89,11 +89,14 @@ def test_grid_axes_map_to_netem_words():
     (["--grid", "delay=0,50ms", "--grid", "delay=1ms"], "twice"),
 ])
 def test_bad_cells_are_refused_before_anything_runs(tmp_path, capsys, grid, word):
+    import multiprocessing
+
     out = tmp_path / "bad"
-    assert sweep.main([str(PAPER_TOML), *grid, *FAST, "--out", str(out)]) == 2
+    assert sweep.main([str(PAPER_TOML), *grid, *FAST, "--jobs", "2", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "fleet sweep:" in err and word in err
     assert not (out / sweep.RESULTS_JSONL).exists()
+    assert multiprocessing.active_children() == []  # no worker was started (it would hold up the exit)
 
 
 # ---- files ----------------------------------------------------------------------------------
