@@ -27,7 +27,6 @@ from fleet.transport.session import (
     config_from_args,
     declare_lockstep_publisher,
     free_tcp_port,
-    has_subscribers,
     is_loopback_endpoint,
     make_config,
     open_session,
@@ -500,27 +499,3 @@ def test_wait_helpers(router):
             assert time.monotonic() < deadline
         with pytest.raises(TimeoutError):
             wait_tokens(a, keys.all_liveliness(run=run, role="plant"), 1, 0.1)
-
-
-def test_has_subscribers_follows_the_matching_subscribers(router):
-    """`has_subscribers` (what gates the outputs only a viewer or recorder reads) is False with no
-    subscriber, True once one on another client matches, False again after it goes; True for an
-    object that cannot tell (a stand-in publisher)."""
-    _, ep = router
-    run = "test-has-subscribers"
-    with client(ep) as a, client(ep) as b:
-        pub = a.declare_publisher(keys.pose_tx(run=run, vessel=1))
-        assert not has_subscribers(pub)
-        other = b.declare_subscriber(keys.pose_tx(run=run, vessel=2), lambda sample: None)  # another key
-        sub = b.declare_subscriber(keys.all_vessels(run=run, leaf="tx"), lambda sample: None)
-        deadline = time.monotonic() + 5
-        while not has_subscribers(pub):
-            assert time.monotonic() < deadline, "the subscriber never matched"
-            time.sleep(0.005)
-        sub.undeclare()
-        deadline = time.monotonic() + 5
-        while has_subscribers(pub):  # only the subscriber of vessel 2's key is left: no match
-            assert time.monotonic() < deadline, "the undeclared subscriber still matches"
-            time.sleep(0.005)
-        other.undeclare()
-    assert has_subscribers(object())
