@@ -25,14 +25,12 @@ from fleet.foundation.reference import pack
 from fleet.foundation.window import DelayWindow
 from fleet.run.runspec import run_spec_from_args, stale_from_run
 from fleet.run.scenario import ScenarioError
-from fleet.transport.session import config_from_args, declare_lockstep_publisher, has_subscribers, open_session
+from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
 
 #: realtime: samples behind the reported jitter/latency percentiles (20 s at 100 Hz). np.percentile on a
 #: 20000-sample deque cost 0.87 ms per call, twice per telemetry message at 20 Hz: 3.5 % of a core per
 #: agent, on the process that is CPU-bound in realtime; 2000 samples cost 0.09 ms.
 TIMING_WINDOW = 2000
-#: wall s between two computations of the telemetry's timing summaries (`AgentNode._timings`)
-TIMING_SUMMARY_S = 0.5
 
 #: realtime: how long (in control periods) an agent waits for its neighbours' poses of the same sample
 FRESH_WAIT = 0.4
@@ -98,9 +96,6 @@ class AgentNode:
         self.last_tel = 0.0
         self.link_delay = {j: DelayWindow(TIMING_WINDOW) for j in range(n) if j != i}  # j -> wall delay of link j->me
         self.state_delay = DelayWindow(TIMING_WINDOW)  # plant -> me
-        self._timing: dict | None = None  # the newest timing summaries (`_timings`) and when, monotonic s
-        self._timing_at = 0.0
-        self._timing_filled: tuple = ()
 
     @property
     def dropped(self) -> int:
@@ -201,28 +196,13 @@ class AgentNode:
             vartheta=wire.vec(self.state[0, VARTHETA]), tau=wire.vec(tau), formation_version=self.formation_version,
             neighbour_ages={int(j) + 1: float(max(0.0, ages[j])) for j in nbrs if np.isfinite(ages[j])},
             active=tuple(int(j) + 1 for j in np.nonzero(w > 0)[0]), controller=self.run.controller,
-            dropped=self.dropped, samples=self.ticks, missed=self.missed, **self._timings(),
+            period_jitter_ms=self.lateness.quantiles(percents=(99.0,))[0] * 1e3 if self.lateness.count else None,
+            state_to_tau_ms=self.latency.quantiles(percents=(50.0,))[0] * 1e3 if self.latency.count else None,
+            dropped=self.dropped, samples=self.ticks, missed=self.missed,
+            link_delays={j + 1: s for j, d in self.link_delay.items() if (s := d.summary()) is not None},
+            state_delay=self.state_delay.summary(),
         )
         self.tel_pub.put(wire.encode(msg))
-
-    def _timings(self) -> dict:
-        """The telemetry's timing summaries (quantiles of the delay windows), computed again at most
-        every TIMING_SUMMARY_S of wall time and reused in between: each is a partial sort of up to
-        TIMING_WINDOW samples per window, and a lockstep run at 6x real time sends telemetry ~120
-        times a second. Over windows of TIMING_WINDOW samples they barely move in that time; a
-        window's first sample is reported at once."""
-        now = time.monotonic()
-        filled = (self.lateness.count > 0, self.latency.count > 0, self.state_delay.count > 0,
-                  sum(d.count > 0 for d in self.link_delay.values()))  # a window's first sample: at once
-        if self._timing is None or now - self._timing_at >= TIMING_SUMMARY_S or filled != self._timing_filled:
-            self._timing_at, self._timing_filled = now, filled
-            self._timing = dict(
-                period_jitter_ms=self.lateness.quantiles(percents=(99.0,))[0] * 1e3 if self.lateness.count else None,
-                state_to_tau_ms=self.latency.quantiles(percents=(50.0,))[0] * 1e3 if self.latency.count else None,
-                link_delays={j + 1: s for j, d in self.link_delay.items() if (s := d.summary()) is not None},
-                state_delay=self.state_delay.summary(),
-            )
-        return self._timing
 
     # ---- loops -----------------------------------------------------------------------------------
     def warm_up(self) -> None:
@@ -301,13 +281,6 @@ class AgentNode:
         if not self.lose.take("pose", st.step):
             self.tx_pub.put(pose)
 
-    def _pose_for_listeners(self, st: wire.VesselState) -> None:
-        """This sample's pose out, built only if a subscriber matches (`has_subscribers`): the
-        netem node of three processes always does; beside a hub, which has the pose in process, only
-        a viewer or a recorder would."""
-        if has_subscribers(self.tx_pub):
-            self.tx_pub.put(wire.encode(wire.pose_of(st, wall=time.time())))
-
     def run_lockstep_hub(self) -> int:
         """Lockstep with the hub (``--hub``): the input of step k is one bundle, which carries this
         vessel's state. A bundle of a step already answered is the plant asking again (its tau, or
@@ -331,7 +304,7 @@ class AgentNode:
             k = st.step
             if st.wall > 0:
                 self.state_delay.add(time.time() - st.wall)
-            self._pose_for_listeners(st)  # the hub has it in process
+            self._send_pose(st)  # for who listens: the hub has it
             self._bundle(b)
             self._formation()
             self._control(st)
@@ -406,7 +379,7 @@ class AgentNode:
             last_t = now
             self.ticks += 1
             last_step = st.step
-            self._pose_for_listeners(st)  # the netem node's input; with a hub, the viewer's or recorder's
+            self.tx_pub.put(wire.encode(wire.pose_of(st, wall=time.time())))
             self._await_neighbours(st.t, deadline=now + FRESH_WAIT * h)
             self._formation()
             self._control(st)

@@ -30,7 +30,7 @@ from fleet.run.outages import outages_of
 from fleet.foundation.reference import pack
 from fleet.run.runspec import run_info_of, run_spec_from_args
 from fleet.run.scenario import ScenarioError, node_faults, parse_scenario, read_scenario_text
-from fleet.transport.session import config_from_args, declare_lockstep_publisher, has_subscribers, open_session
+from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
 from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise, draw_fleet
 from plant.vectors import DISTURBANCE
@@ -285,8 +285,7 @@ class PlantNode:
         for i, msg in self.sent_states.items():
             if self.lose.take(f"state{i + 1}", k):
                 continue
-            if has_subscribers(self.pubs[i]):  # beside a hub, the agents take their states from it
-                self.pubs[i].put(wire.encode(msg))
+            self.pubs[i].put(wire.encode(msg))
 
     def wait_start(self) -> bool:
         n = self.n

@@ -539,19 +539,6 @@ def declare_lockstep_publisher(
     return session.declare_publisher(key, **kw)
 
 
-def has_subscribers(publisher: Any) -> bool:
-    """Whether a subscriber matches ``publisher`` now (zenoh's matching status, ~1 us a call here).
-
-    Zenoh already drops a sample that no subscriber matches at the writer (a put then costs ~1 us
-    and nothing is sent), so a message nobody would receive need not be built and encoded either:
-    the nodes ask this before an output that only a viewer or a recorder reads. True when the
-    publisher cannot tell (an object without a matching status, as in unit tests)."""
-    try:
-        return bool(publisher.matching_status.matching)
-    except Exception:  # noqa: BLE001 - not a zenoh publisher, or a closed one: publish as before
-        return True
-
-
 def wait_matching(publisher: Any, timeout: float) -> bool:
     """Wait until ``publisher`` has at least one matching subscriber (True) or ``timeout`` s pass.
 
