@@ -307,8 +307,10 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
             bar.update(1)
 
     interrupted = False
-    if cfg.plots and todo and cfg.jobs > 1:  # matplotlib's import while the workers run (the parent waits)
-        threading.Thread(target=load_plotting, name="load-plotting", daemon=True).start()
+    loader = None  # matplotlib's import while the workers run (the parent waits for them anyway)
+    if cfg.plots and todo and cfg.jobs > 1:
+        loader = threading.Thread(target=load_plotting, name="load-plotting", daemon=True)
+        loader.start()
     try:
         if not todo:
             pass
@@ -337,6 +339,8 @@ def run_sweep(cfg: SweepConfig, *, task_fn: TaskFn = run_task, log=None) -> Swee
         write_summary(agg, axes=cfg.axes, controllers=cfg.controllers, config=config, counts=counts, out=out)
         if cfg.plots:
             title = f"{info['scenario_name']} / {cfg.case} / {config['t_end']:g} s at {config['control_rate']:g} Hz"
+            if loader is not None:  # its import done before pyplot is used here (never half imported)
+                loader.join()
             heatmaps(agg, axes=cfg.axes, controllers=cfg.controllers, out=out, title=title)
     except KeyboardInterrupt:
         log("fleet sweep: interrupted while writing the summary; run the same command to write it")
