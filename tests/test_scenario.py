@@ -133,3 +133,24 @@ def test_error_shows_plain_numbers(paper_text):
     msg = _error(_mod(paper_text, "K1 = [25.0, 25.0, 25.0, 5.0, 5.0, 5.0]", "K1 = [25.0, -25.0, 25.0, 5.0, 5.0, 5.0]"))
     assert "np.float64" not in msg, msg
     assert "-25.0" in msg
+
+
+def test_reading_a_scenario_loads_no_compiler():
+    """A scenario is read and configured (gains, initial states, the reference) without numba: the
+    launcher and a sweep's parent process read scenarios and never run compiled code (`import numba`
+    costs them ~0.6 s and ~50 MiB). A fresh interpreter, so that no other test's import counts."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    paper = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+    code = (
+        "import sys\n"
+        "from fleet.run.scenario import configure, load_scenario\n"
+        f"run = configure(load_scenario({str(paper)!r}), controller='lsmc', t_end=1.0)\n"
+        "assert run.gains.shape[0] == 4 and run.state0.shape[0] == 4, (run.gains.shape, run.state0.shape)\n"
+        "print(sorted(m for m in ('numba', 'llvmlite') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
