@@ -6,6 +6,7 @@ import json
 import math
 from collections.abc import Iterable
 from pathlib import Path
+from typing import NamedTuple
 
 from fleet.apps.sweep.grid import Axis, cells_of
 
@@ -72,19 +73,31 @@ def _grid_matrix(agg: list[dict], *, axes: list[Axis], controller: str, key: str
     return np.array([[float(np.mean(c)) if c else np.nan for c in row] for row in acc])
 
 
-def _panel_geometry(*, nx: int, ny: int, panels: int, ylabels: list[str]) -> dict[str, float]:
-    """A heatmap figure's fixed layout, in inches: the panels' size, the margins and the colour bar.
+class _Layout(NamedTuple):
+    """A heatmap figure laid out by hand: its size (in) and its axes' rectangles (figure fractions)."""
 
-    Laid out by hand rather than by matplotlib's constrained layout, which cost 0.25 s per figure
-    (two measuring draws); the margins follow the longest y tick label (~0.075 in per character at
-    10 pt) and leave room for the two-line title, the panel titles and the colour bar's label."""
+    size: tuple[float, float]
+    panels: list[tuple[float, float, float, float]]
+    bar: tuple[float, float, float, float]
+    title_y: float
+
+
+def _layout(*, nx: int, ny: int, panels: int, ylabels: list[str]) -> _Layout:
+    """The figure of `panels` heatmaps of nx x ny cells and a colour bar, laid out by hand rather than
+    by matplotlib's constrained layout, which cost 0.25 s per figure (two measuring draws). In
+    inches: the left margin follows the longest y tick label (~0.075 in per character at 10 pt); the
+    top leaves room for the two-line title and the panel titles, the right for the bar's label."""
     left = 0.55 + 0.075 * max((len(t) for t in ylabels), default=1)
     pw, ph = 0.9 * nx + 0.6, 0.55 * ny + 0.2
-    gap, bottom, top, bar, right = left, 0.62, 0.78, 0.2, 1.05
-    width = max(6.0, left + panels * pw + (panels - 1) * gap + 0.25 + bar + right)
-    pw = (width - left - (panels - 1) * gap - 0.25 - bar - right) / panels  # a wide figure: wider panels
-    return {"width": width, "height": bottom + ph + top, "left": left, "bottom": bottom, "pw": pw, "ph": ph,
-            "gap": gap, "bar": bar}
+    gap, bottom, top, bar_gap, bar, right = left, 0.62, 0.78, 0.25, 0.2, 1.05
+    width = max(6.0, left + panels * pw + (panels - 1) * gap + bar_gap + bar + right)
+    pw = (width - left - (panels - 1) * gap - bar_gap - bar - right) / panels  # a wide figure: wider panels
+    height = bottom + ph + top
+    rects = [((left + i * (pw + gap)) / width, bottom / height, pw / width, ph / height) for i in range(panels)]
+    bar_x = left + panels * pw + (panels - 1) * gap + bar_gap
+    return _Layout(size=(width, height), panels=rects,
+                   bar=(bar_x / width, (bottom + 0.05 * ph) / height, bar / width, 0.9 * ph / height),
+                   title_y=1.0 - 0.08 / height)
 
 
 def load_plotting() -> None:
@@ -112,24 +125,21 @@ def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: 
         key = "divergence_rate" if metric is None else f"{metric}_mean"
         mats = [_grid_matrix(agg, axes=axes, controller=c, key=key) for c in controllers]
         allv = np.concatenate([m[np.isfinite(m)] for m in mats]) if mats else np.array([])
-        log = False
         if metric is None:
             norm, cmap = Normalize(0.0, 1.0), "Reds"
         elif allv.size and allv.min() > 0 and allv.max() / allv.min() > 20:
-            norm, cmap, log = LogNorm(allv.min(), allv.max()), "viridis", True
+            norm, cmap = LogNorm(allv.min(), allv.max()), "viridis"
         else:
             hi = float(allv.max()) if allv.size else 1.0
             norm, cmap = Normalize(0.0, hi if hi > 0 else 1.0), "viridis"
         nx = mats[0].shape[1] if mats else 1
         ny = mats[0].shape[0] if mats else 1
-        g = _panel_geometry(nx=nx, ny=ny, panels=len(controllers), ylabels=list(ya.values) if ya else [""])
-        fig = plt.figure(figsize=(g["width"], g["height"]))
-        fw, fh = g["width"], g["height"]
+        lay = _layout(nx=nx, ny=ny, panels=len(controllers), ylabels=list(ya.values) if ya else [""])
+        fig = plt.figure(figsize=lay.size)
         im = None
         cm = plt.get_cmap(cmap).with_extremes(bad="0.85")
-        for i, (c, mat) in enumerate(zip(controllers, mats)):
-            x0 = g["left"] + i * (g["pw"] + g["gap"])
-            ax = fig.add_axes((x0 / fw, g["bottom"] / fh, g["pw"] / fw, g["ph"] / fh))
+        for rect, c, mat in zip(lay.panels, controllers, mats):
+            ax = fig.add_axes(rect)
             im = ax.imshow(np.ma.masked_invalid(mat), origin="lower", aspect="auto", cmap=cm, norm=norm)
             for iy in range(mat.shape[0]):
                 for ix in range(mat.shape[1]):
@@ -147,16 +157,14 @@ def heatmaps(agg: list[dict], *, axes: list[Axis], controllers: list[str], out: 
             ax.set_xlabel(xa.name if xa else "")
             ax.set_ylabel(ya.name if ya else "")
         if im is not None:
-            x0 = g["left"] + len(controllers) * (g["pw"] + g["gap"]) - g["gap"] + 0.25
-            cax = fig.add_axes((x0 / fw, (g["bottom"] + 0.05 * g["ph"]) / fh, g["bar"] / fw, 0.9 * g["ph"] / fh))
-            cb = fig.colorbar(im, cax=cax, label=label)
-            if log:  # plain numbers, not 10^k (mathtext), on the log bar
+            cb = fig.colorbar(im, cax=fig.add_axes(lay.bar), label=label)
+            if isinstance(norm, LogNorm):  # plain numbers, not 10^k (mathtext), on the log bar
                 cb.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
                 cb.ax.yaxis.set_minor_formatter(NullFormatter())
         sub = f"{title}; mean over seeds" + (f" and {', '.join(rest)}" if rest else "")
         if metric is not None:
             sub += "; non-diverged runs (grey: none)"
-        fig.suptitle(f"{label}\n{sub}", fontsize=9, y=1.0 - 0.08 / fh, va="top")
+        fig.suptitle(f"{label}\n{sub}", fontsize=9, y=lay.title_y, va="top")
         p = out / f"heatmap_{name}.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
