@@ -57,6 +57,7 @@ class Watch:
         self.dec = wire.Decoder(wire.VesselState)
         self.sub_alive = session.liveliness().declare_subscriber(keys.all_liveliness(run=run_id), self._on_alive,
                                                                  history=True)
+        self.stamp: dict[int, list[tuple[float, int]]] = {}  # vessel -> [(plant's time.time(), step)]
         self.sub_state = session.declare_subscriber(keys.all_vessels(run=run_id, leaf="state"), self._on_state)
         self.tel_dec = wire.Decoder(wire.Telemetry)
         self.formation_seen: dict[int, list[tuple[int, int]]] = {}  # vessel -> [(step, formation_version)]
@@ -74,6 +75,7 @@ class Watch:
             m = self.dec.decode(payload)
             if m is not None:
                 self.state.setdefault(m.vessel, []).append((now, m.step))
+                self.stamp.setdefault(m.vessel, []).append((m.wall, m.step))  # the plant's wall clock
 
     def _on_tel(self, sample) -> None:
         payload = sample.payload.to_bytes()
@@ -103,6 +105,11 @@ class Watch:
         with self.lock:
             return list(self.state.get(vessel, []))
 
+    def stamps(self, vessel: int) -> list[tuple[float, int]]:
+        """(the plant's wall time of publication, step) of every state of ``vessel`` received."""
+        with self.lock:
+            return list(self.stamp.get(vessel, []))
+
 
 @pytest.mark.parametrize("layout", [[], ["--hub"]], ids=["three", "hub"])
 def test_sigkill_agent_mid_run(tmp_path, layout):
@@ -120,8 +127,8 @@ def test_sigkill_agent_mid_run(tmp_path, layout):
             wait_until(lambda: w.newest_step(1) >= 100, timeout=run_deadline(1.0), what="sim time 1 s")
             victim = fr.node("agent", "--id", "3")
             assert victim.is_running()
-            k_kill = w.newest_step(1)
-            t_kill = time.monotonic()
+            k_kill = w.newest_step(1)  # as the watcher sees it: the plant may be a few steps further on
+            t_kill, wall_kill = time.monotonic(), time.time()
             victim.send_signal(signal.SIGKILL)
             # the token disappears (the process's socket closed)
             t_gone = wait_until(lambda: w.deleted("/alive/agent/3"), timeout=5, interval=0.005,
@@ -135,6 +142,7 @@ def test_sigkill_agent_mid_run(tmp_path, layout):
             assert t_resume - t_kill < 1.0, f"barrier resumed after {t_resume - t_kill:.3f} s"
             rc = fr.wait()
             last3 = max(k for _, k in w.states(3))
+            last3_wall = max(t for t, _ in w.stamps(3))
             first1 = w.states(1)
         leftover = [p.cmdline() for p in procs_with(fr.run_id)]  # before the fixture's cleanup
     assert rc == 0, fr.diagnostics()
@@ -145,11 +153,14 @@ def test_sigkill_agent_mid_run(tmp_path, layout):
     assert not rep["diverged"]
     steps = int(round(t_end * rate))
     assert max(k for _, k in first1) == steps - 1, "the run went on to its end for the others"
-    assert last3 <= k_kill + 3, f"the plant still published vessel 3's state at step {last3}"
+    # the plant stops serving vessel 3 once it has noticed the kill (<= 1 s), by its own clock; the
+    # watcher's step of the kill lags the plant's under load, so steps would not bound it
+    assert last3_wall - wall_kill < 1.0, f"the plant still published vessel 3's state at step {last3}, " \
+                                         f"{last3_wall - wall_kill:.3f} s after the kill"
     tr = load_trace(tmp_path / "run.npz")
     assert tr["t"].shape[0] == steps
     tau = tr["tau"]
-    after = k_kill + 3
+    after = last3 + 1  # after its last state the agent answered no more
     assert np.all(tau[after:, 2] == 0.0), "the dead vessel gets zero thrust"
     assert np.all(np.isfinite(tr["eta"][:, 2])), "and drifts"
     for i in (0, 1, 3):
