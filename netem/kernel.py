@@ -7,11 +7,11 @@ whole run (or up to a live change) in one compiled call and read off when each c
 ``netem.link.Link.send`` (the pure-Python model stays the reference: ``tests/test_netem_kernel.py``
 checks the two bit for bit on the same seeds, over every feature and live changes).
 
-Randomness: the same six streams as ``Link`` (``SeedSequence(seed).spawn(6)``, PCG64), handed out in
-the same blocks of ``netem.models.BLOCK`` values (``Generator.random`` / ``standard_normal``, called
-from compiled code on the same Generator objects: numba's Generator follows numpy's algorithms, and
-the block refills happen at the same points as ``BlockRandom``'s, so interleaved uniform and normal
-blocks on one stream come out the same).
+Randomness: the same six streams as ``Link`` (``SeedSequence(seed).spawn(6)``, PCG64, each made at
+its first draw: ``netem.models.stream_generator``), handed out in the same blocks of
+``netem.models.BLOCK`` values (``Generator.random`` / ``standard_normal``, drawn in Python when the
+compiled sends run dry, at the same points as ``BlockRandom``'s refills, so interleaved uniform and
+normal blocks on one stream come out the same).
 
 Per send at ``t = k * h`` (s) the kernel writes the arrival time (s) of the original and of the
 duplicate (``inf``: no such copy, or lost), a flag word (``DROP_ORIG``, ``DUP_MADE``, ``DROP_DUP``)
@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 
 from .link import _STREAMS
-from .models import BLOCK, PARETO_CLIP, PARETO_MEAN, _INV_CDF, copula_coefficient
+from .models import BLOCK, PARETO_CLIP, PARETO_MEAN, _INV_CDF, copula_coefficient, stream_generator
 from .spec import GilbertElliottLoss, LinkSpec, RandomLoss, StateLoss
 
 __all__ = ["LinkKernel", "DROP_ORIG", "DUP_MADE", "DROP_DUP", "loss_state_name", "kernel_supports"]
@@ -89,8 +89,9 @@ class LinkKernel:
     """
 
     def __init__(self, spec: LinkSpec, *, seed: int, size_bytes: int = 128) -> None:
-        children = np.random.SeedSequence(int(seed)).spawn(len(_STREAMS))
-        self.gens = tuple(np.random.Generator(np.random.PCG64(c)) for c in children)
+        self.seed = int(seed)
+        #: stream m's Generator (`netem.models.stream_generator`, as `Link`'s), made at its first block
+        self.gens: list[np.random.Generator | None] = [None] * len(_STREAMS)
         # per stream two blocks of uniforms and of normals; cnt = [u used, u drawn, n used, n drawn]
         self.ub = np.zeros((len(_STREAMS), 2 * BLOCK))
         self.nb = np.zeros((len(_STREAMS), 2 * BLOCK))
@@ -176,13 +177,16 @@ class LinkKernel:
             if code < 0:
                 continue
             st, cnt = code // 2, self.cnt
+            gen = self.gens[st]
+            if gen is None:
+                gen = self.gens[st] = stream_generator(seed=self.seed, stream=st)
             if code % 2 == 0:
                 pos = cnt[st, 1] % self.ub.shape[1]
-                self.ub[st, pos:pos + block] = self.gens[st].random(block)
+                self.ub[st, pos:pos + block] = gen.random(block)
                 cnt[st, 1] += block
             else:
                 pos = cnt[st, 3] % self.nb.shape[1]
-                self.nb[st, pos:pos + block] = self.gens[st].standard_normal(block)
+                self.nb[st, pos:pos + block] = gen.standard_normal(block)
                 cnt[st, 3] += block
 
 

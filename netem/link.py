@@ -231,8 +231,8 @@ class Link:
             raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
         if stats_window < 1:
             raise ValueError(f"stats_window: expected >= 1, got {stats_window!r}")
-        children = np.random.SeedSequence(int(seed)).spawn(len(_STREAMS))
-        self._rand = {name: BlockRandom(np.random.Generator(np.random.PCG64(c))) for name, c in zip(_STREAMS, children)}
+        # stream m: the Generator of SeedSequence(seed).spawn(6)[m], made at its first draw
+        self._rand = {name: BlockRandom((int(seed), m)) for m, name in enumerate(_STREAMS)}
         self._heap: list[tuple[float, int, int, float, object, bool]] = []
         self._counter = 0
         self._sent = self._delivered = self._dropped = self._duplicated = self._reordered = 0

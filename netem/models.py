@@ -100,6 +100,7 @@ __all__ = [
     "FourStateMarkov",
     "Reorderer",
     "RateLimiter",
+    "stream_generator",
 ]
 
 BLOCK = 1024
@@ -130,19 +131,26 @@ def _check_p(name: str, v: float) -> float:
     return v
 
 
+def stream_generator(*, seed: int, stream: int) -> np.random.Generator:
+    """Stream `stream` of seed `seed`: the Generator (PCG64) of ``SeedSequence(seed).spawn(n)[stream]``
+    (for any n > stream), made without spawning the others."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(seed), spawn_key=(int(stream),))))
+
+
 class BlockRandom:
     """Uniforms in [0, 1) and standard normals from a numpy Generator, drawn in blocks.
 
     Args:
-        rng: the Generator (owned by this object from now on).
+        rng: the Generator (owned by this object from now on), or ``(seed, stream)``: the Generator of
+            `stream_generator`, made at the first draw (a stream that is never drawn from costs nothing).
         block: values per block (the same for every refill; part of the stream's definition).
     """
 
     __slots__ = ("_rng", "_block", "_u", "_ui", "_n", "_ni")
 
-    def __init__(self, rng: np.random.Generator, *, block: int = BLOCK) -> None:
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng: expected a numpy Generator, got {type(rng).__name__}")
+    def __init__(self, rng: np.random.Generator | tuple[int, int], *, block: int = BLOCK) -> None:
+        if not isinstance(rng, (np.random.Generator, tuple)):
+            raise TypeError(f"rng: expected a numpy Generator or (seed, stream), got {type(rng).__name__}")
         self._rng = rng
         self._block = int(block)
         self._u: list[float] = []
@@ -150,11 +158,17 @@ class BlockRandom:
         self._n: list[float] = []
         self._ni = 0
 
+    def _generator(self) -> np.random.Generator:
+        rng = self._rng
+        if isinstance(rng, tuple):
+            rng = self._rng = stream_generator(seed=rng[0], stream=rng[1])
+        return rng
+
     def uniform(self) -> float:
         """The next uniform in [0, 1)."""
         i = self._ui
         if i == len(self._u):
-            self._u = self._rng.random(self._block).tolist()
+            self._u = self._generator().random(self._block).tolist()
             i = 0
         self._ui = i + 1
         return self._u[i]
@@ -163,7 +177,7 @@ class BlockRandom:
         """The next standard normal."""
         i = self._ni
         if i == len(self._n):
-            self._n = self._rng.standard_normal(self._block).tolist()
+            self._n = self._generator().standard_normal(self._block).tolist()
             i = 0
         self._ni = i + 1
         return self._n[i]

@@ -121,6 +121,21 @@ def test_block_size_does_not_change_the_streams() -> None:
         assert [getattr(big, draw)() for _ in range(3000)] == [getattr(small, draw)() for _ in range(3000)]
 
 
+def test_lazy_streams_are_the_spawned_children() -> None:
+    # A link's six streams are made at their first draw, one by one: stream m must still be the m-th
+    # child of SeedSequence(seed).spawn(6), so that every seed gives the streams it always gave.
+    from netem.models import stream_generator
+
+    seed = link_seed(run_seed=7, src=2, dst=3)
+    children = np.random.SeedSequence(seed).spawn(6)
+    for m, child in enumerate(children):
+        want = np.random.Generator(np.random.PCG64(child))
+        lazy = BlockRandom((seed, m), block=64)
+        assert [lazy.uniform() for _ in range(100)] == want.random(128)[:100].tolist()
+        assert stream_generator(seed=seed, stream=m).standard_normal(5).tolist() == \
+            np.random.Generator(np.random.PCG64(child)).standard_normal(5).tolist()
+
+
 def test_changing_one_link_seed_changes_only_that_link() -> None:
     spec = parse_link_spec(IMPAIRED)
     pairs = [(i, j) for i in range(1, 5) for j in range(1, 5) if i != j]

@@ -224,3 +224,20 @@ def test_compiled_engine_equals_reference_through_cuts(policy):
     for name in ("eta", "nu", "tau", "e", "z", "v_hat", "vartheta"):
         assert np.array_equal(getattr(got[0], name), getattr(got[1], name)), name
     assert got[0].links == got[1].links
+
+
+@pytest.mark.parametrize("netem", [
+    "delay 40ms 15ms",  # jitter without a rate: copies overtake each other
+    "delay 30ms 10ms duplicate 5% loss gemodel 5% 20% reorder 10%",
+])
+def test_compiled_engine_equals_reference_when_copies_arrive_out_of_order(netem):
+    """Arrivals out of send order (jitter, reordering, duplicates): the compiled engine's link
+    statistics (delivery order, RFC 4737 reordering count, the delay window) and trajectories equal
+    the per-sample Python path's bit for bit."""
+    sc = scenario()
+    got = [simulate_with(sc, policy="drop", netem=netem, t_end=4.0, timeout=0.2, case="noise", compiled=c)[1]
+           for c in (True, False)]
+    for name in ("eta", "nu", "tau", "e", "z", "v_hat", "vartheta"):
+        assert np.array_equal(getattr(got[0], name), getattr(got[1], name)), name
+    assert got[0].links == got[1].links
+    assert sum(s["reordered"] for s in got[0].links.values()) > 0  # the case it is about happened

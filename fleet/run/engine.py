@@ -266,11 +266,15 @@ def simulate(
         tau_ring = np.zeros((run.input_delay + 1, n, 6))
         bufs = _buffers(n=n, maxdeg=max(1, int(np.max(np.diff(ptr)))))
         k0 = 0
+        planned = 0  # the links' sends are done up to here, from one scheduled update to the next
         while k0 < steps:
             k1 = min(steps, k0 + CHUNK)
-            if plan is not None:
+            if plan is not None:  # (a chunk ends where a scheduled update applies: as the loop reaches it)
                 k1 = min(k1, max(k0 + 1, plan.next_update(k0 + 1)))
-                plan.advance(k0=k0, k1=k1)
+            while plan is not None and planned < k1:
+                upto = min(steps, max(planned + 1, plan.next_update(planned + 1)))
+                plan.advance(k0=planned, k1=upto)
+                planned = upto
             noise = draw_fleet(noises, rows=k1 - k0)
             stop = _run_loop(
                 k0, k1, h, run.substeps, x, state, run.gains, noise, traj, run.offsets, b,

@@ -1,8 +1,9 @@
 """A fleet's links, compiled, for the single-process engine: who knows which pose when.
 
 The engine sends every vessel's pose on each of its links at every sample t_k = k h, and (for
-non-acoustic links) a link's schedule does not depend on what it carries. So, chunk by chunk, a
-`LinkPlan` runs each link's sends in compiled code (`netem.kernel.LinkKernel`, the twin of the
+non-acoustic links) a link's schedule does not depend on what it carries. So, from one scheduled
+update to the next (the whole run when there is none), a `LinkPlan` runs each link's sends in
+compiled code (`netem.kernel.LinkKernel`, the twin of the
 `netem.link.Link` the `LinkBus` holds) and turns the arrival times into one number per link and
 sample: the newest send step delivered by t_k (-1: nothing yet). An agent's table of a neighbour
 (`agents.neighbours.NeighbourTable`: keep the newest pose, ignore older ones) is exactly the pose
@@ -32,6 +33,7 @@ from numba import njit
 
 from fleet.run.linkbus import LinkBus, merge_update
 from netem.kernel import DROP_DUP, DROP_ORIG, DUP_MADE, LinkKernel, kernel_supports, loss_state_name
+from fleet.foundation.window import percentiles
 from netem.link import STATS_WINDOW, link_seed
 
 __all__ = ["LinkPlan", "compile_links"]
@@ -119,20 +121,19 @@ class LinkPlan:
     def stats(self, *, last: int) -> dict[str, dict]:
         """`LinkBus.stats()` after samples 0..last (each with its sends, then its deliveries)."""
         out = {}
-        t_sent = np.arange(last + 1) * self.h
+        window = np.empty(STATS_WINDOW)
         for m, (j, i) in enumerate(self.keys):
-            fl = self.flags[m, : last + 1]
-            a, seq, reordered = _delivered(self.arr0[m], self.arr1[m], last, self.h)
-            if seq.size:
-                w = (a[-STATS_WINDOW:] - t_sent[seq[-STATS_WINDOW:]]) * 1e3
+            delivered, dropped, duplicated, reordered, nw = _link_stats(
+                self.arr0[m], self.arr1[m], self.flags[m], last, self.h, window)
+            if nw:
+                w = window[:nw]
                 mean: float | None = float(w.mean())
-                p50, p99 = (float(v) for v in np.percentile(w, [50.0, 99.0]))
+                p50, p99 = percentiles(w, percents=(50.0, 99.0))
             else:
                 mean, p50, p99 = None, None, None
-            dropped = int(np.count_nonzero(fl & DROP_ORIG) + np.count_nonzero(fl & DROP_DUP))
             out[f"{j + 1}->{i + 1}"] = {
-                "sent": last + 1, "delivered": int(seq.size), "dropped": dropped,
-                "duplicated": int(np.count_nonzero(fl & DUP_MADE)), "reordered": reordered,
+                "sent": last + 1, "delivered": delivered, "dropped": dropped,
+                "duplicated": duplicated, "reordered": reordered,
                 "delay_mean_ms": mean, "delay_p50_ms": p50, "delay_p99_ms": p99,
                 "ge_state": loss_state_name(int(self.loss_state[m, last])),
             }
@@ -150,41 +151,54 @@ def _delivery_step(a, s, h):
     return k
 
 
-def _delivered(arr0, arr1, last, h):
-    """The copies of sends 0..last delivered by sample `last`, in delivery order: (arrival s, send
-    step) sorted by arrival, ties in send order, the original first (collected in that order, then
-    numpy's stable sort), and how many arrived after a later send's copy (RFC 4737 reordering)."""
-    a, seq = _collect(arr0, arr1, last, h)
-    order = np.argsort(a, kind="stable")
-    a, seq = a[order], seq[order]
-    return a, seq, _reordered(seq)
-
-
 @njit(cache=True)
-def _collect(arr0, arr1, last, h):
+def _link_stats(arr0, arr1, flags, last, h, window):
+    """One link's counters after samples 0..last: (delivered, dropped, duplicated, reordered, nw),
+    and in window[:nw] the delays (ms) of its newest nw <= window.size deliveries, oldest first.
+
+    The copies of sends 0..last delivered by sample `last` are taken in delivery order: by arrival,
+    ties in send order, the original first (collected in that order, then sorted stably when they
+    are not in order already). reordered: how many arrived after a later send's copy (RFC 4737)."""
     n = last + 1
     a = np.empty(2 * n)
     seq = np.empty(2 * n, np.int64)
     c = 0
+    dropped = 0
+    duplicated = 0
+    in_order = True
     for s in range(n):
+        f = flags[s]
+        if f & DROP_ORIG:
+            dropped += 1
+        if f & DROP_DUP:
+            dropped += 1
+        if f & DUP_MADE:
+            duplicated += 1
         for x in (arr0[s], arr1[s]):
             if math.isfinite(x) and _delivery_step(x, s, h) <= last:
+                if c > 0 and x < a[c - 1]:
+                    in_order = False
                 a[c] = x
                 seq[c] = s
                 c += 1
-    return a[:c], seq[:c]
-
-
-@njit(cache=True)
-def _reordered(seq):
-    count = 0
+    a = a[:c]
+    seq = seq[:c]
+    if not in_order:
+        order = np.argsort(a, kind="mergesort")  # stable
+        a = a[order]
+        seq = seq[order]
+    reordered = 0
     top = -1
-    for q in range(seq.shape[0]):
+    for q in range(c):
         if seq[q] < top:
-            count += 1
+            reordered += 1
         elif seq[q] > top:
             top = seq[q]
-    return count
+    nw = min(c, window.shape[0])
+    for q in range(nw):
+        r = c - nw + q
+        window[q] = (a[r] - seq[r] * h) * 1e3
+    return c, dropped, duplicated, reordered, nw
 
 
 @njit(cache=True)
