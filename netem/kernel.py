@@ -48,6 +48,12 @@ _DIST = {"uniform": 0, "normal": 1, "pareto": 2, "paretonormal": 3}
 _LOSS_NONE, _LOSS_RANDOM, _LOSS_GE, _LOSS_STATE = 0, 1, 2, 3
 _S_DELAY, _S_LOSS, _S_DUP, _S_REORDER, _S_COPY = 0, 1, 2, 3, 4
 _SQRT1_2 = math.sqrt(0.5)
+_AHEAD = 15
+"""Blocks of uniforms drawn at once for a stream whose spec draws no normals from it (see `LinkKernel.run`)."""
+_URING = (_AHEAD + 1) * BLOCK
+"""Uniforms held per stream: a ring (a send being rolled back keeps its values while blocks are drawn)."""
+_NRING = 2 * BLOCK
+"""Normals held per stream: a ring of two blocks."""
 
 # parameter vector P (float64)
 (P_IDEAL, P_CUT, P_MU, P_SIGMA, P_DIST, P_DA, P_DB, P_LKIND, P_LP, P_LTHR, P_LA, P_LB, P_GP, P_GR, P_GLB, P_GLG,
@@ -92,9 +98,11 @@ class LinkKernel:
         self.seed = int(seed)
         #: stream m's Generator (`netem.models.stream_generator`, as `Link`'s), made at its first block
         self.gens: list[np.random.Generator | None] = [None] * len(_STREAMS)
-        # per stream two blocks of uniforms and of normals; cnt = [u used, u drawn, n used, n drawn]
-        self.ub = np.zeros((len(_STREAMS), 2 * BLOCK))
-        self.nb = np.zeros((len(_STREAMS), 2 * BLOCK))
+        # per stream rings of uniforms and of normals; cnt = [u used, u drawn, n used, n drawn]
+        self.ub = np.empty((len(_STREAMS), _URING))  # (a value is read only after it is drawn)
+        self.nb = np.empty((len(_STREAMS), _NRING))
+        #: per stream, while uniforms are drawn ahead: (its bit generator's state, u drawn) before them
+        self._ahead: list[tuple[dict, int] | None] = [None] * len(_STREAMS)
         self.cnt = np.zeros((len(_STREAMS), 4), dtype=np.int64)
         self.p = np.zeros(40 + 2 * len(_STREAMS))
         self.s = np.zeros(14)
@@ -155,21 +163,43 @@ class LinkKernel:
         dup = spec.duplicate_prob > 0.0
         uses = {  # (stream, kind): may draw; correlated Bernoulli draws normals, else uniforms
             (_S_DELAY, 1): spec.jitter_s > 0.0,
-            (_S_LOSS, 0): kind != _LOSS_NONE, (_S_LOSS, 1): kind == _LOSS_RANDOM,
-            (_S_DUP, 0): dup, (_S_DUP, 1): dup,
-            (_S_REORDER, 0): spec.reorder_prob > 0.0, (_S_REORDER, 1): spec.reorder_prob > 0.0,
+            (_S_LOSS, 0): kind != _LOSS_NONE and (kind != _LOSS_RANDOM or p[P_LA] == 0.0),
+            (_S_LOSS, 1): kind == _LOSS_RANDOM and p[P_LA] != 0.0,
+            (_S_DUP, 0): dup and p[P_DUPA] == 0.0, (_S_DUP, 1): dup and p[P_DUPA] != 0.0,
+            (_S_REORDER, 0): spec.reorder_prob > 0.0 and p[P_ROA] == 0.0,
+            (_S_REORDER, 1): spec.reorder_prob > 0.0 and p[P_ROA] != 0.0,
             (_S_COPY, 0): dup and kind != _LOSS_NONE, (_S_COPY, 1): dup and spec.jitter_s > 0.0,
         }
         for st in range(len(_STREAMS)):
             for kd in (0, 1):
                 p[P_USE0 + 2 * st + kd] = float(live and uses.get((st, kd), False))
+            if self._ahead[st] is not None and p[P_USE0 + 2 * st + 1] != 0.0:
+                self._give_back(st)
+
+    def _give_back(self, st: int) -> None:
+        """Stream st may draw normals from now on: un-draw the uniforms drawn ahead beyond the blocks
+        `BlockRandom` would have drawn by now (ceil(used / BLOCK) of them), so that its next normal
+        block comes from the same place in the stream (a uniform is one 64-bit output of PCG64)."""
+        state, base = self._ahead[st]
+        self._ahead[st] = None
+        want = -(-int(self.cnt[st, 0]) // BLOCK) * BLOCK
+        if want < self.cnt[st, 1]:
+            bits = self.gens[st].bit_generator
+            bits.state = state
+            bits.advance(want - base)
+            self.cnt[st, 1] = want
 
     def run(self, *, k0: int, k1: int, h: float, arr0: np.ndarray, arr1: np.ndarray, flags: np.ndarray,
             loss_state: np.ndarray) -> None:
         """Send one message at every ``t = k h`` (s), k = k0..k1-1, writing index k of the outputs:
         arr0/arr1 (float64, s) the original's and the duplicate's arrival (inf: none or lost),
-        flags (int8) and loss_state (int8, see ``loss_state_name``)."""
-        block = self.ub.shape[1] // 2
+        flags (int8) and loss_state (int8, see ``loss_state_name``).
+
+        A block is drawn when the compiled sends run dry, as `BlockRandom` draws it. A stream from which
+        the spec draws only uniforms gets `_AHEAD` blocks at once (the same values: ``Generator.random``
+        reads the stream in order); should a later spec draw normals from it, `set_spec` gives back the
+        blocks drawn ahead first."""
+        block = BLOCK
         k = int(k0)
         while k < k1:  # the compiled sends stop where a stream runs dry; its block is drawn here
             k, code = _send_run(self.p, self.s, self.ub, self.nb, self.cnt, self._work, self._s0, self._used0, k,
@@ -181,11 +211,20 @@ class LinkKernel:
             if gen is None:
                 gen = self.gens[st] = stream_generator(seed=self.seed, stream=st)
             if code % 2 == 0:
-                pos = cnt[st, 1] % self.ub.shape[1]
-                self.ub[st, pos:pos + block] = gen.random(block)
-                cnt[st, 1] += block
+                if self.p[P_USE0 + 2 * st + 1] == 0.0:  # no normals from this stream: blocks ahead
+                    self._ahead[st] = (gen.bit_generator.state, int(cnt[st, 1]))
+                    vals = gen.random(_AHEAD * block)
+                else:
+                    vals = gen.random(block)
+                pos = int(cnt[st, 1] % _URING)
+                first = min(vals.size, _URING - pos)
+                self.ub[st, pos:pos + first] = vals[:first]
+                self.ub[st, :vals.size - first] = vals[first:]
+                cnt[st, 1] += vals.size
             else:
-                pos = cnt[st, 3] % self.nb.shape[1]
+                if self._ahead[st] is not None:  # (the spec's flags would be wrong)
+                    raise AssertionError("netem.kernel: normals drawn from a stream its spec draws none from")
+                pos = cnt[st, 3] % _NRING
                 self.nb[st, pos:pos + block] = gen.standard_normal(block)
                 cnt[st, 3] += block
 
@@ -200,7 +239,7 @@ def _uniform(ub, bi, need, st):
             need[0] = 1 + 2 * st
         return 0.5
     bi[st, 0] = used + 1
-    return ub[st, used % ub.shape[1]]
+    return ub[st, used % _URING]  # (a constant divisor: a mask, not a division)
 
 
 @njit(cache=True, inline="always")
@@ -212,7 +251,7 @@ def _normal(nb, bi, need, st):
             need[0] = 2 + 2 * st
         return 0.0
     bi[st, 2] = used + 1
-    return nb[st, used % nb.shape[1]]
+    return nb[st, used % _NRING]
 
 
 @njit(cache=True, inline="always")

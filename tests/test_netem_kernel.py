@@ -119,6 +119,27 @@ def test_kernel_equals_link_across_block_refills(text):
     _compare(link, *_kernel_copies(LinkKernel(spec, seed=s), steps), steps)
 
 
+@pytest.mark.parametrize("seq", [
+    # uncorrelated loss draws one uniform per send from the loss stream: the kernel draws its blocks
+    # ahead; correlated loss then draws normals from it (the change at 1024: on a block's boundary)
+    [(0, "delay 10ms loss 10%"), (1024, "delay 10ms loss 10% 30%"), (2100, "loss 5%"), (5000, "loss 5% 50%")],
+    [(0, "delay 10ms 5ms duplicate 20% loss 15% reorder 10%"), (1700, "delay 10ms 5ms duplicate 20% 30% loss 15% 50%"),
+     (3000, "delay 10ms 5ms duplicate 20% loss 15% reorder 10% 40%")],
+])
+def test_kernel_equals_link_when_a_stream_drawn_ahead_turns_to_normals(seq):
+    """A stream the spec draws only uniforms from is drawn many blocks ahead; a live change that draws
+    normals from it gives the blocks drawn ahead back, so its normals are Link's."""
+    specs = [(k, parse_link_spec(t)) for k, t in seq]
+    steps = 7000
+    s = link_seed(run_seed=3, src=1, dst=4)
+    link = Link(specs[0][1], seed=s)
+    for (k0, _), (k1, nxt) in zip(specs, [*specs[1:], (steps, None)]):
+        _python(link, k0=k0, k1=k1)
+        if nxt is not None:
+            link.set_spec(nxt, t=k1 * H)
+    _compare(link, *_kernel_copies(LinkKernel(specs[0][1], seed=s), steps, specs[1:]), steps)
+
+
 def test_kernel_rejects_acoustic():
     with pytest.raises(ValueError, match="acoustic"):
         LinkKernel(parse_link_spec("acoustic"), seed=1)

@@ -166,6 +166,7 @@ def _link_stats(arr0, arr1, flags, last, h, window):
     dropped = 0
     duplicated = 0
     in_order = True
+    lim = last * h  # delivered by sample last <=> arrival <= last h (`_delivery_step`: k h grows with k)
     for s in range(n):
         f = flags[s]
         if f & DROP_ORIG:
@@ -175,7 +176,7 @@ def _link_stats(arr0, arr1, flags, last, h, window):
         if f & DUP_MADE:
             duplicated += 1
         for x in (arr0[s], arr1[s]):
-            if math.isfinite(x) and _delivery_step(x, s, h) <= last:
+            if x <= lim:  # (inf, a lost copy, is not)
                 if c > 0 and x < a[c - 1]:
                     in_order = False
                 a[c] = x
