@@ -237,14 +237,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{law:<10} {res.wall_s:8.3f} {cpu:7.3f} {m['rtf']:7.1f} {run.t_end / cpu:8.1f} "
               f"{res.wall_s / res.steps * 1e6:8.1f} {conv:>7}  {ok}")
 
-    print("\nscaling: ring graph, b_i = 1, ring formation (slots), blc, record_theta=False")
+    print("\nscaling: ring graph, b_i = 1, ring formation (slots), blc, record_theta=False (best of 3)")
     print(f"{'N':>4} {'sim s':>6} {'wall s':>8} {'RTF':>7} {'RTF cpu':>8} {'us/step':>8} {'us/vessel-step':>15} {'diverged':>9}")
     per_step_4 = None
     per_vessel: dict[int, float] = {}
     durations = {4: 20.0, 16: 10.0, 64: 2.0} if not args.quick else {4: 5.0, 16: 2.0, 64: 0.5}
     for n, t_end in durations.items():
         run = configure(rings[n], controller="blc", t_end=t_end)
-        res, cpu = timed(run, record_theta=False, repeat=3 if n == 4 else 1)
+        res, cpu = timed(run, record_theta=False, repeat=3)  # (best of 3 for every N: one 0.1 s run is noise)
         us = res.wall_s / res.steps * 1e6
         if n == 4:
             per_step_4 = (us / 1e3, cpu / res.steps * 1e3)
