@@ -79,6 +79,17 @@ def _compare(link: Link, arr0, arr1, flags, ls, steps: int) -> None:
     assert st.ge_state == loss_state_name(int(ls[-1]))
 
 
+def _compare_through_changes(seq, *, steps: int, seed: int) -> None:
+    """Link and LinkKernel through the live changes `seq` ([(sample, spec text)], the first at 0)."""
+    specs = [(k, parse_link_spec(t)) for k, t in seq]
+    link = Link(specs[0][1], seed=seed)
+    for (k0, _), (k1, nxt) in zip(specs, [*specs[1:], (steps, None)]):
+        _python(link, k0=k0, k1=k1)
+        if nxt is not None:
+            link.set_spec(nxt, t=k1 * H)
+    _compare(link, *_kernel_copies(LinkKernel(specs[0][1], seed=seed), steps, specs[1:]), steps)
+
+
 @pytest.mark.parametrize("text", SPECS)
 @pytest.mark.parametrize("seed", [0, 7])
 def test_kernel_equals_link(text, seed):
@@ -96,15 +107,7 @@ def test_kernel_equals_link_through_live_changes(seed):
            (1200, "loss gemodel 5% 20% 80% 2%"), (1500, "cut"), (1800, "loss gemodel 9% 20%"),
            (2100, "delay 40ms 30ms 50% distribution pareto reorder 10% gap 2"), (2500, "rate 100kbit"),
            (2600, "loss state 5% 40%"), (2800, "")]
-    specs = [(k, parse_link_spec(t)) for k, t in seq]
-    steps = 3200
-    s = link_seed(run_seed=seed, src=3, dst=1)
-    link = Link(specs[0][1], seed=s)
-    for (k0, _), (k1, nxt) in zip(specs, [*specs[1:], (steps, None)]):
-        _python(link, k0=k0, k1=k1)
-        if nxt is not None:
-            link.set_spec(nxt, t=k1 * H)
-    _compare(link, *_kernel_copies(LinkKernel(specs[0][1], seed=s), steps, specs[1:]), steps)
+    _compare_through_changes(seq, steps=3200, seed=link_seed(run_seed=seed, src=3, dst=1))
 
 
 @pytest.mark.parametrize("text", ["delay 10ms 5ms duplicate 90% loss 30%", "delay 10ms 5ms duplicate 90% 20% loss 30% 40% reorder 50% 10%"])
@@ -129,15 +132,7 @@ def test_kernel_equals_link_across_block_refills(text):
 def test_kernel_equals_link_when_a_stream_drawn_ahead_turns_to_normals(seq):
     """A stream the spec draws only uniforms from is drawn many blocks ahead; a live change that draws
     normals from it gives the blocks drawn ahead back, so its normals are Link's."""
-    specs = [(k, parse_link_spec(t)) for k, t in seq]
-    steps = 7000
-    s = link_seed(run_seed=3, src=1, dst=4)
-    link = Link(specs[0][1], seed=s)
-    for (k0, _), (k1, nxt) in zip(specs, [*specs[1:], (steps, None)]):
-        _python(link, k0=k0, k1=k1)
-        if nxt is not None:
-            link.set_spec(nxt, t=k1 * H)
-    _compare(link, *_kernel_copies(LinkKernel(specs[0][1], seed=s), steps, specs[1:]), steps)
+    _compare_through_changes(seq, steps=7000, seed=link_seed(run_seed=3, src=1, dst=4))
 
 
 def test_kernel_rejects_acoustic():
