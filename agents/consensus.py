@@ -10,7 +10,7 @@ Agent i knows its own (measured) eta_i, nu_i and, for each neighbour j, the last
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 from fleet.foundation.kinematics import SINGULARITY_COS, PitchSingularityError, eta_dot_tuple, euler_rate_entries, rotation_zyx_entries
 

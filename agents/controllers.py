@@ -19,7 +19,7 @@ the offsets below (module constants, frozen by numba at compile time). The table
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 from agents.consensus import consensus_error_into, virtual_control_into
 from agents.estimator import estimator_step_into

@@ -15,7 +15,7 @@ contains theta*, so the projection never increases |theta - theta*|).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 
 @njit(cache=True, inline="always")

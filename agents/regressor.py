@@ -19,7 +19,7 @@ theta* and GAIN_INDEX are defined in `fleet.foundation.regression` (shared with 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 # theta* of a vessel and the input-gain indices are the plant's business too (plant.params): they live
 # in the neutral fleet.foundation.regression (the plant does not import agents), re-exported here

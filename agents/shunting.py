@@ -9,7 +9,7 @@ which keeps [-d, b] invariant for every h > 0.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 
 @njit(cache=True, inline="always")

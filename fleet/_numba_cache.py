@@ -9,6 +9,13 @@ Import it before numba (a script that imports numba first gets numba's default c
 sources, with the stale-callee problem above). The small functions of the hot loops are
 `@njit(inline="always")`, inlined in numba's IR from their source (measured: one `agent_step`
 1.3 us -> 1.0 us).
+
+The project's modules take `njit` from here, not from numba: the first call imports numba's
+array-math registry without the BLAS probe it runs at import (`numba.np.arraymath._check_blas`,
+which imports `scipy.linalg`: 0.3-0.4 s and ~16 MiB of every process that compiles or loads code,
+for a BLAS that no compiled function of the project uses). Nothing is lost: a later `np.dot` or
+`@` in compiled code still finds scipy's BLAS when it is compiled (numba imports it then); only
+numba's `np.correlate` / `np.convolve` take their plain inner loop instead of BLAS's.
 """
 
 from __future__ import annotations
@@ -37,6 +44,30 @@ def _configure() -> None:
 
 
 _configure()
+
+
+_BLAS_PROBE = "scipy.linalg.cython_blas"
+
+
+@functools.cache
+def _numba():
+    """numba, its array-math registry imported without the import-time BLAS probe (module docstring)."""
+    import sys
+
+    if "numba.np.arraymath" not in sys.modules and _BLAS_PROBE not in sys.modules:
+        sys.modules[_BLAS_PROBE] = None  # (an import of it raises ImportError: "no BLAS" for the probe)
+        try:
+            import numba.np.arraymath  # noqa: F401
+        finally:
+            del sys.modules[_BLAS_PROBE]
+    import numba
+
+    return numba
+
+
+def njit(*args, **kwargs):
+    """``numba.njit(*args, **kwargs)``, numba loaded as the module docstring says."""
+    return _numba().njit(*args, **kwargs)
 
 
 @functools.cache

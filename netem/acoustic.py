@@ -33,7 +33,7 @@ from fleet import _numba_cache as _numba_cache  # noqa: F401  (before numba is i
 import math
 from typing import TYPE_CHECKING
 
-from numba import njit
+from fleet._numba_cache import njit
 
 if TYPE_CHECKING:
     from .spec import AcousticSpec

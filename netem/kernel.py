@@ -29,7 +29,7 @@ from fleet._numba_cache import NO_REFCOUNT  # (before numba is imported)
 import math
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 from .link import _STREAMS
 from .models import BLOCK, PARETO_CLIP, PARETO_MEAN, _INV_CDF, copula_coefficient, stream_generator

@@ -12,7 +12,7 @@ State per vessel: x = [eta (6), nu (6)].
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 from fleet.foundation.kinematics import eta_dot, rotation_zyx_entries
 from plant.vectors import DIST_AMP, DIST_CONST, DIST_OMEGA, DIST_PHASE

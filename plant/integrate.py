@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 from fleet.foundation.kinematics import SINGULARITY_COS, PitchSingularityError, euler_rate_entries, rotation_zyx_entries
 from plant.dynamics import fleet_xdot, nu_dot_into

@@ -250,3 +250,34 @@ def test_cli_bad_scenario_names_the_field(tmp_path, paper_text):
     assert out.returncode != 0
     assert "estimator.P" in out.stderr and str(bad) in out.stderr
     assert out.stdout.strip() == ""
+
+
+def test_running_the_engine_loads_no_blas_and_blas_still_compiles():
+    """The engine (every compiled piece of a run, links included) loads without scipy's BLAS, which
+    numba's import-time probe would import (`fleet._numba_cache.njit`); compiled code that does use
+    BLAS (`@`) still compiles in the same process afterwards. A fresh
+    interpreter, so that no other test's import counts."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    paper = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from fleet.run.engine import simulate\n"
+        "from fleet.run.linkbus import LinkBus\n"
+        "from fleet.run.scenario import configure, load_scenario\n"
+        "from netem.spec import parse_netem_spec\n"
+        f"run = configure(load_scenario({str(paper)!r}), controller='blc', t_end=0.05)\n"
+        "bus = LinkBus(spec=parse_netem_spec('delay 5ms loss 10%'), n=run.n, adjacency=run.scenario.adjacency,\n"
+        "              seed=run.seed)\n"
+        "assert not simulate(run, links=bus).diverged\n"
+        "print('scipy.linalg' in sys.modules)\n"
+        "from fleet._numba_cache import njit\n"
+        "matvec = njit(lambda a, b: a @ b)\n"
+        "print(matvec(2.0 * np.eye(3), np.arange(3.0)).tolist(), 'scipy.linalg' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:2] == ["False", "[0.0, 2.0, 4.0] True"], out.stdout

@@ -13,7 +13,7 @@ returning NaN or inf.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 #: |cos(theta)| below this is treated as the pitch singularity (theta within ~0.06 mrad of +-90 deg).
 SINGULARITY_COS = 1e-6

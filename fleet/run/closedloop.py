@@ -9,7 +9,7 @@ above them); `fleet.run.engine` re-exports them.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 from fleet.foundation.reference_kernel import reference_eval_into
 

@@ -23,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 from agents.controllers import (D_E, D_Z, DIAG_SIZE, S_THETA, S_VARTHETA, S_VHAT, WORK_SIZE, agent_step_into,
                                 controller_step)

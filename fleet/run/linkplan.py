@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from fleet._numba_cache import njit
 
 from fleet.run.linkbus import LinkBus, merge_update
 from netem.kernel import DROP_DUP, DROP_ORIG, DUP_MADE, LinkKernel, kernel_supports, loss_state_name
