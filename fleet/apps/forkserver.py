@@ -68,11 +68,15 @@ def _warm() -> None:
     """Import what the nodes import and start numba's code generator once (its first call)."""
     import importlib
 
+    import numpy as np
+
     for name in PRELOAD:
         importlib.import_module(name)
-    from fleet.foundation.kinematics import rotation_zyx
+    from fleet.foundation.kinematics import eta_dot
 
-    rotation_zyx(0.1, 0.2, 0.3)
+    # with arrays: numba's first typeof of an array imports numpy.ma (numpy loads it on first use), which
+    # each child would import for itself (3 MiB of private memory each, measured)
+    eta_dot(np.zeros(6), np.zeros(6))
 
 
 def _send(fd: int, msg: dict) -> None:
