@@ -3,11 +3,11 @@
 The engine sends every vessel's pose on each of its links at every sample t_k = k h, and (for
 non-acoustic links) a link's schedule does not depend on what it carries. So, from one scheduled
 update to the next (the whole run when there is none), a `LinkPlan` runs each link's sends in
-compiled code (`netem.kernel.LinkKernel`, the twin of the
-`netem.link.Link` the `LinkBus` holds) and turns the arrival times into one number per link and
-sample: the newest send step delivered by t_k (-1: nothing yet). An agent's table of a neighbour
-(`agents.neighbours.NeighbourTable`: keep the newest pose, ignore older ones) is exactly the pose
-sent at that step, so the engine's compiled loop needs nothing else.
+compiled code (`netem.kernel.LinkKernel`, the twin of the `netem.link.Link` the `LinkBus` holds)
+and turns the arrival times into one number per link and sample: the newest send step delivered
+by t_k (-1: nothing yet). An agent's table of a neighbour (`agents.neighbours.NeighbourTable`: keep
+the newest pose, ignore older ones) is exactly the pose sent at that step, so the engine's compiled
+loop needs nothing else.
 
 A copy arriving at time a (s) is delivered at the first sample k >= its send step with k h >= a,
 as `LinkBus.deliver(t=k h)` pops it. Statistics (`stats`) are those `LinkBus.stats()` would give
@@ -31,9 +31,9 @@ import math
 import numpy as np
 from fleet._numba_cache import njit
 
+from fleet.foundation.window import percentiles
 from fleet.run.linkbus import LinkBus, merge_update
 from netem.kernel import DROP_DUP, DROP_ORIG, DUP_MADE, LinkKernel, kernel_supports, loss_state_name
-from fleet.foundation.window import percentiles
 from netem.link import STATS_WINDOW, link_seed
 
 __all__ = ["LinkPlan", "compile_links"]
