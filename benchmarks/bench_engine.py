@@ -13,7 +13,9 @@
    policy (`fleet sim --netem` semantics: a LinkBus in sim time), compiled and on the per-sample
    Python reference path (`simulate(..., compiled=False)`); median of 3 CPU times, ratio to ideal
    (target <= 1.2x).
-5. The link kernel alone: ns per send for a few specs, and the cost of one call.
+5. The link kernel alone: ns per send for a few specs, and the cost of one call; then where the
+   faulted paper run's extra time goes: the links' set-up (`LinkBus` + `LinkPlan`), their sends,
+   the deliveries and the statistics (median of 30, CPU ms).
 
 Everything runs after a warm-up (numba compile or cache load). Total runtime well under 2 minutes.
 """
@@ -204,6 +206,36 @@ def kernel_section(*, sends: int = 200_000) -> None:
               f"{statistics.median(ones) * 1e6:5.1f} us")
 
 
+def plan_section(sc, *, repeat: int = 30) -> None:
+    """Section 5, second part: the parts of a `delay 50ms loss 10%` paper run that ideal links do not have."""
+    import statistics
+
+    from fleet.run.linkbus import LinkBus
+    from fleet.run.linkplan import _deliveries, compile_links
+    from netem.spec import parse_netem_spec
+
+    run = configure(sc, controller="blc", t_end=20.0)
+    spec = parse_netem_spec(LINK_CASES[0][0])
+    parts: dict[str, list[float]] = {"set-up (LinkBus + LinkPlan)": [], "sends": [], "deliveries": [], "statistics": []}
+    for _ in range(repeat + 1):  # (the first: warm-up)
+        c0 = time.process_time()
+        plan = compile_links(LinkBus(spec=spec, n=run.n, adjacency=sc.adjacency, seed=run.seed), steps=run.steps, h=run.h)
+        c1 = time.process_time()
+        for m, kern in enumerate(plan.kernels):
+            kern.run(k0=0, k1=run.steps, h=run.h, arr0=plan.arr0[m], arr1=plan.arr1[m], flags=plan.flags[m],
+                     loss_state=plan.loss_state[m])
+        c2 = time.process_time()
+        _deliveries(plan.arr0, plan.arr1, plan._carry, plan.newest, 0, run.steps, run.h)
+        c3 = time.process_time()
+        plan.stats(last=run.steps - 1)
+        c4 = time.process_time()
+        for key, v in zip(parts, (c1 - c0, c2 - c1, c3 - c2, c4 - c3)):
+            parts[key].append(v)
+    print(f"\nthe paper run's {len(plan.kernels)} links, {LINK_CASES[0][0]!r}, {run.steps} samples: CPU ms (median of {repeat})")
+    for key, v in parts.items():
+        print(f"{key:<70} {statistics.median(v[1:]) * 1e3:7.2f} ms")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter scaling runs")
@@ -255,6 +287,7 @@ def main(argv: list[str] | None = None) -> int:
 
     links_section(sc, quick=args.quick)
     kernel_section()
+    plan_section(sc)
 
     base_wall, base_cpu = numpy_baseline(4)
     eng_wall, eng_cpu = per_step_4
