@@ -19,7 +19,6 @@ the offsets below (module constants, frozen by numba at compile time). The table
 from __future__ import annotations
 
 import numpy as np
-from fleet._numba_cache import njit
 
 from agents.consensus import consensus_error_into, virtual_control_into
 from agents.estimator import estimator_step_into
@@ -27,7 +26,7 @@ from agents.regressor import regressor_rows_into
 from agents.shunting import sat_into, shunting_step_into
 from agents.packing import DVD_MODES, LAWS, initial_state, pack_gains  # noqa: F401  (their old home)
 from agents.vectors import DIAG, GAINS, STATE
-from fleet._numba_cache import NO_REFCOUNT
+from fleet._numba_cache import NO_REFCOUNT, njit
 
 __doc__ = (__doc__ or "").replace("{tables}", "\n\n".join(v.table() for v in (GAINS, STATE, DIAG)))
 

@@ -24,12 +24,11 @@ Pure: no I/O, no clock.
 
 from __future__ import annotations
 
-from fleet._numba_cache import NO_REFCOUNT  # (before numba is imported)
+from fleet._numba_cache import NO_REFCOUNT, njit  # (before numba is imported)
 
 import math
 
 import numpy as np
-from fleet._numba_cache import njit
 
 from .link import _STREAMS
 from .models import BLOCK, PARETO_CLIP, PARETO_MEAN, _INV_CDF, copula_coefficient, stream_generator

@@ -23,12 +23,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from fleet._numba_cache import njit
 
 from agents.controllers import (D_E, D_Z, DIAG_SIZE, S_THETA, S_VARTHETA, S_VHAT, WORK_SIZE, agent_step_into,
                                 controller_step)
 from agents.neighbours import NeighbourTable, StalePolicy
-from fleet._numba_cache import NO_REFCOUNT
+from fleet._numba_cache import NO_REFCOUNT, njit
 from fleet.run.closedloop import (DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all,  # noqa: F401  (re-exported)
                                   reference_all_into)
 from fleet.foundation.kinematics import eta_dot_tuple
