@@ -10,6 +10,7 @@ host clock) and reports p99 / p50 in its telemetry.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -18,14 +19,14 @@ import numpy as np
 from agents.controllers import THETA, VARTHETA, VHAT, controller_step
 from agents.neighbours import NeighbourTable
 from fleet.transport import keys, wire
-from fleet.run.closedloop import reference_all
+from fleet.run.closedloop import reference_all, reference_all_into
 from fleet.transport.nodeutil import StopFlag, lose_once_from_env, wait_matching
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.foundation.reference import pack
 from fleet.foundation.window import DelayWindow
 from fleet.run.runspec import run_spec_from_args, stale_from_run
 from fleet.run.scenario import ScenarioError
-from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
+from fleet.transport.session import MatchingFlag, config_from_args, declare_lockstep_publisher, open_session
 
 #: realtime: samples behind the reported jitter/latency percentiles (20 s at 100 Hz). np.percentile on a
 #: 20000-sample deque cost 0.87 ms per call, twice per telemetry message at 20 Hz: 3.5 % of a core per
@@ -34,6 +35,13 @@ TIMING_WINDOW = 2000
 
 #: realtime: how long (in control periods) an agent waits for its neighbours' poses of the same sample
 FRESH_WAIT = 0.4
+
+#: s of wall time the telemetry's timing fields (percentiles of the link delays, the state delay, the
+#: period jitter and the latency) are reused for before they are computed again. Computed for every
+#: message (20 Hz), their four to six partial sorts of 2000 samples were ~40 us of an agent's 180 us
+#: lockstep step (thread CPU, 4 agents at 100 Hz with the hub); a display's figures need no more
+#: than two updates a second
+TIMING_REFRESH_S = 0.5
 
 #: at start: how long to wait for the plant's reply with the run's newest Formation, s (it answers in
 #: milliseconds; with no plant up yet, or no Formation, the query ends at once with no reply)
@@ -56,11 +64,13 @@ class AgentNode:
         self.gains = run.gains[i : i + 1].copy()
         self.table = NeighbourTable(n=n, me=i)
         self.base_w = sc.adjacency[i].copy()
+        self.nbrs = np.nonzero(self.base_w > 0)[0]  # this agent's neighbours (0-based): the graph is fixed
         self.delta = sc.delta[i : i + 1].copy()
         self.offsets = run.offsets[i : i + 1].copy()
         self.b = sc.b[i : i + 1].astype(float)
         self.policy = stale_from_run(run).for_agent(i)
         self.traj = pack(sc.trajectory)
+        self._ref = np.empty((1, 3, 6))  # this sample's eta_i^d and its derivatives (reference_all_into)
         self.formation_version = 0
         self.state_in = wire.FifoInbox() if self.mode == "lockstep" else wire.LatestInbox()
         self._ahead: wire.VesselState | None = None  # lockstep: a later state seen while waiting for a bundle
@@ -89,6 +99,11 @@ class AgentNode:
         self.tx_pub = declare_lockstep_publisher(session, keys.pose_tx(run=self.rid, vessel=me1))
         self.tau_pub = declare_lockstep_publisher(session, keys.control(run=self.rid, vessel=me1))
         self.tel_pub = session.declare_publisher(keys.telemetry(run=self.rid, vessel=me1))
+        # with the hub no one in the loop reads this agent's pose (the hub makes it from the plant's
+        # state): it is encoded and sent only while someone (a recorder, say) subscribes to it
+        self._pose_heard = MatchingFlag(self.tx_pub) if self.hub else True
+        self._timings: dict = {}  # the telemetry's timing fields, as last computed (TIMING_REFRESH_S)
+        self._timings_at = -math.inf  # time.monotonic() when they were
         self.lateness = DelayWindow(TIMING_WINDOW)  # realtime: |interval between samples - k h|, s
         self.latency = DelayWindow(TIMING_WINDOW)  # realtime: plant's state publication -> this tau, s
         self.missed = 0
@@ -155,13 +170,14 @@ class AgentNode:
             if 1 <= p.src <= self.n and p.src - 1 != self.me:
                 if p.wall > 0:
                     self.link_delay[p.src - 1].add(now - p.wall)
-                self.table.update(src=p.src - 1, t_sent=p.t, eta=np.asarray(p.eta), nu=np.asarray(p.nu))
+                self.table.update(src=p.src - 1, t_sent=p.t, eta=p.eta, nu=p.nu)
 
     def _control(self, st: wire.VesselState) -> None:
         t = st.t
         eta = np.asarray(st.eta_meas)[None]
         nu = np.asarray(st.nu_meas)[None]
-        ref = reference_all(self.traj, self.offsets, t)
+        ref = self._ref
+        reference_all_into(self.traj, self.offsets, t, ref)
         ke, kn, w = self.table.view(t=t, base_weights=self.base_w, policy=self.policy)
         self.state, tau, diag = controller_step(
             self.state, self.gains, eta, nu, ke[None], kn[None], w[None], self.delta, self.b, ref, self.run.h
@@ -183,26 +199,34 @@ class AgentNode:
             every = max(1, int(round(self.run.control_hz / max(self.opts.telemetry_hz, 1e-9))))
             if st.step % every:
                 return
-        else:
-            now = time.monotonic()
+        now = time.monotonic()
+        if self.mode != "lockstep":
             if now - self.last_tel < 1.0 / self.opts.telemetry_hz:
                 return
             self.last_tel = now
+        if now - self._timings_at >= TIMING_REFRESH_S:
+            self._timings = self._timing_fields()
+            self._timings_at = now
         ages = self.table.ages(t=st.t)
-        nbrs = np.nonzero(self.base_w > 0)[0]
         msg = wire.Telemetry(
             vessel=self.me + 1, step=st.step, t=st.t, e=wire.vec(diag[0:6]), z=wire.vec(diag[6:12]),
             v_tilde=wire.vec(self.state[0, VHAT] - np.asarray(st.nu_meas)), theta=wire.vec(self.state[0, THETA]),
             vartheta=wire.vec(self.state[0, VARTHETA]), tau=wire.vec(tau), formation_version=self.formation_version,
-            neighbour_ages={int(j) + 1: float(max(0.0, ages[j])) for j in nbrs if np.isfinite(ages[j])},
+            neighbour_ages={int(j) + 1: float(max(0.0, ages[j])) for j in self.nbrs if np.isfinite(ages[j])},
             active=tuple(int(j) + 1 for j in np.nonzero(w > 0)[0]), controller=self.run.controller,
+            dropped=self.dropped, samples=self.ticks, missed=self.missed, **self._timings,
+        )
+        self.tel_pub.put(wire.encode(msg))
+
+    def _timing_fields(self) -> dict:
+        """The telemetry's timing fields now (wall clock, ms): period jitter p99 and state-to-tau
+        p50 (realtime), (p50, p99, samples) of every incoming link's delay and of the plant's state."""
+        return dict(
             period_jitter_ms=self.lateness.quantiles(percents=(99.0,))[0] * 1e3 if self.lateness.count else None,
             state_to_tau_ms=self.latency.quantiles(percents=(50.0,))[0] * 1e3 if self.latency.count else None,
-            dropped=self.dropped, samples=self.ticks, missed=self.missed,
             link_delays={j + 1: s for j, d in self.link_delay.items() if (s := d.summary()) is not None},
             state_delay=self.state_delay.summary(),
         )
-        self.tel_pub.put(wire.encode(msg))
 
     # ---- loops -----------------------------------------------------------------------------------
     def warm_up(self) -> None:
@@ -275,7 +299,10 @@ class AgentNode:
         return None
 
     def _send_pose(self, st: wire.VesselState) -> None:
-        """Lockstep: this sample's pose out, kept (step, payload) for the repeat protocol."""
+        """Lockstep: this sample's pose out, kept (step, payload) for the repeat protocol (with the
+        hub: only while someone subscribes to it, and not kept: the hub never asks for it)."""
+        if self.hub and not self._pose_heard:
+            return
         pose = wire.encode(wire.pose_of(st, wall=time.time()))
         self._sent_pose = (st.step, pose)
         if not self.lose.take("pose", st.step):
@@ -379,7 +406,8 @@ class AgentNode:
             last_t = now
             self.ticks += 1
             last_step = st.step
-            self.tx_pub.put(wire.encode(wire.pose_of(st, wall=time.time())))
+            if self._pose_heard:  # (without the hub always: the netem node takes it)
+                self.tx_pub.put(wire.encode(wire.pose_of(st, wall=time.time())))
             self._await_neighbours(st.t, deadline=now + FRESH_WAIT * h)
             self._formation()
             self._control(st)
@@ -390,7 +418,7 @@ class AgentNode:
         plant -> agent j -> netem -> here, a millisecond or so behind this agent's own state. Without
         the wait every neighbour is one period stale, which under 'hold' biases e_i by deg_i h eta^d'.
         Poses that the network delays beyond the deadline are used as stale (the stale policy decides)."""
-        nbrs = np.nonzero(self.base_w > 0)[0]
+        nbrs = self.nbrs
         while True:
             for _, p in self.rx_in.drain():
                 self._rx(p)

@@ -30,7 +30,7 @@ from fleet.run.outages import outages_of
 from fleet.foundation.reference import pack
 from fleet.run.runspec import run_info_of, run_spec_from_args
 from fleet.run.scenario import ScenarioError, node_faults, parse_scenario, read_scenario_text
-from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
+from fleet.transport.session import MatchingFlag, config_from_args, declare_lockstep_publisher, open_session
 from plant.integrate import rk4_hold, saturate
 from plant.noise import SensorNoise, draw_fleet
 from plant.vectors import DISTURBANCE
@@ -69,6 +69,9 @@ class PlantNode:
         self.s.declare_subscriber(keys.command(run=self.rid), self.cmd_in)
         self.live = LiveSet(session, run=self.rid)
         self.pubs = [declare_lockstep_publisher(session, keys.plant_state(run=self.rid, vessel=i + 1)) for i in range(n)]
+        # a state goes out only while someone subscribes to it: with a hub no one in the loop does (each
+        # bundle carries its state), and encoding n states a step for no one was a cost of every step
+        self.heard = [MatchingFlag(pub) for pub in self.pubs]
         self.clock_pub = session.declare_publisher(keys.clock(run=self.rid))
         self.paused = False
         self.overruns = 0
@@ -283,9 +286,10 @@ class PlantNode:
         if self.state_sink is not None:
             self.state_sink(k, list(self.sent_states.values()))
         for i, msg in self.sent_states.items():
-            if self.lose.take(f"state{i + 1}", k):
+            if self.lose and self.lose.take(f"state{i + 1}", k):
                 continue
-            self.pubs[i].put(wire.encode(msg))
+            if self.heard[i]:  # (a hub's: only while a viewer or a recorder subscribes)
+                self.pubs[i].put(wire.encode(msg))
 
     def wait_start(self) -> bool:
         n = self.n

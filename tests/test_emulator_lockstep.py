@@ -132,13 +132,16 @@ def test_an_agents_hub_bundle_carries_only_its_state_and_its_links_deliveries(tm
     of the paper's chain (in-neighbours 1 and 3), with delay + loss on the links: every bundle to 2
     holds vessel 2's state, exactly the VesselState the plant publishes for it at that step, and
     poses of its in-neighbours only, each equal to the plant's published measurement of its source
-    at the pose's step (what that agent would send: `wire.pose_of`); nothing of vessel 4."""
+    at the pose's step (what that agent would send: `wire.pose_of`); nothing of vessel 4. Agent 2's
+    own pose, which no one in the loop reads with the hub, still goes out once someone subscribes
+    to it (the agent sends it only while a subscriber matches): the plant's measurement too."""
     from fleet.transport import keys, wire
     from helpers_proc import zenoh_client
 
     args = [str(PAPER), "--t-end", "20", "--control-rate", "100", "--seed", "7", "--case", "noise", "--netem",
             NETEM, "--hub", "--pace", "4"]
     bundles: list[bytes] = []
+    own: list[bytes] = []  # agent 2's poses (its tx key)
     states: dict[tuple[int, int], bytes] = {}  # (vessel, step) -> the plant's VesselState payload
     lock = threading.Lock()
     with fleet_run(args, tmp_path, tag="ls-hub-view") as fr:
@@ -158,8 +161,14 @@ def test_an_agents_hub_bundle_carries_only_its_state_and_its_links_deliveries(tm
                     bundles.append(sample.payload.to_bytes())
 
             s.declare_subscriber(keys.all_vessels(run=fr.run_id, leaf="state"), on_state)
+            def on_tx(sample) -> None:
+                with lock:
+                    own.append(sample.payload.to_bytes())
+
             s.declare_subscriber(keys.pose_rx(run=fr.run_id, vessel=2), on_rx)
-            wait_until(lambda: len(bundles) >= 300, timeout=run_deadline(5.0), what="300 bundles to agent 2")
+            s.declare_subscriber(keys.pose_tx(run=fr.run_id, vessel=2), on_tx)
+            wait_until(lambda: len(bundles) >= 300 and len(own) >= 100, timeout=run_deadline(5.0),
+                       what="300 bundles to agent 2 and 100 of its poses")
             fr.proc.terminate()
             fr.wait(timeout=60)
     dec = wire.Decoder(wire.PoseBundle)
@@ -181,6 +190,16 @@ def test_an_agents_hub_bundle_carries_only_its_state_and_its_links_deliveries(tm
                 st = wire.Decoder(wire.VesselState).decode(plant[(p.src, p.step)])
                 assert (p.eta, p.nu) == (st.eta_meas, st.nu_meas), f"pose of {p.src} at {p.step}: not its measurement"
     assert srcs == {1, 3} and checked >= 250, (srcs, checked)
+    with lock:
+        mine = [wire.Decoder(wire.Pose).decode(b) for b in own]
+    same = 0
+    for p in mine:
+        assert p is not None and p.src == 2
+        if (2, p.step) in plant:
+            st = wire.Decoder(wire.VesselState).decode(plant[(2, p.step)])
+            assert (p.eta, p.nu) == (st.eta_meas, st.nu_meas), f"agent 2's pose at {p.step}: not its measurement"
+            same += 1
+    assert same >= 80, same
 
 
 def test_lockstep_equals_engine_1khz(tmp_path):

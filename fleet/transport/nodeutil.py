@@ -39,6 +39,11 @@ class LoseOnce:
     def __init__(self, pending: set[tuple[str, int]]) -> None:
         self.pending = set(pending)
 
+    def __bool__(self) -> bool:
+        """Any message still to be left out: callers test this before building a message's name
+        (``if lose and lose.take(f"state{v}", k)``), a string per message a step otherwise."""
+        return bool(self.pending)
+
     def take(self, what: str, step: int) -> bool:
         """True if message ``what`` of step ``step`` is to be left out (then it is forgotten: once)."""
         if not self.pending or (what, step) not in self.pending:

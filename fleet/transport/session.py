@@ -539,6 +539,28 @@ def declare_lockstep_publisher(
     return session.declare_publisher(key, **kw)
 
 
+class MatchingFlag:
+    """Whether ``publisher`` has a matching subscriber now (truthy). zenoh's matching listener keeps
+    the newest status in its own ring (``RingChannel(1)``): a test is one ``try_recv`` (~0.1 us
+    here, against ~1.4 us for ``publisher.matching_status``) and no Python thread runs per change.
+    For messages that cost more to build than to skip (``if heard: pub.put(wire.encode(msg))``)
+    and that no one in the loop needs, such as the pose an agent of a hub sends for recorders. A put
+    with no matching subscriber goes nowhere, so skipping it changes nothing a subscriber sees (the
+    first samples after a subscriber appears may be missed either way)."""
+
+    __slots__ = ("matching", "_listener")
+
+    def __init__(self, publisher: Any) -> None:
+        self._listener = publisher.declare_matching_listener(zenoh.handlers.RingChannel(1))
+        self.matching = bool(publisher.matching_status.matching)  # changes from now on: in the ring
+
+    def __bool__(self) -> bool:
+        status = self._listener.try_recv()
+        if status is not None:
+            self.matching = bool(status.matching)
+        return self.matching
+
+
 def wait_matching(publisher: Any, timeout: float) -> bool:
     """Wait until ``publisher`` has at least one matching subscriber (True) or ``timeout`` s pass.
 
