@@ -65,6 +65,7 @@ class AgentNode:
         self.table = NeighbourTable(n=n, me=i)
         self.base_w = sc.adjacency[i].copy()
         self.nbrs = np.nonzero(self.base_w > 0)[0]  # this agent's neighbours (0-based): the graph is fixed
+        self.nbr_ids = [int(j) + 1 for j in self.nbrs]  # the same, as vessel ids
         self.delta = sc.delta[i : i + 1].copy()
         self.offsets = run.offsets[i : i + 1].copy()
         self.b = sc.b[i : i + 1].astype(float)
@@ -207,13 +208,13 @@ class AgentNode:
         if now - self._timings_at >= TIMING_REFRESH_S:
             self._timings = self._timing_fields()
             self._timings_at = now
-        ages = self.table.ages(t=st.t)
+        ages = self.table.ages(t=st.t)[self.nbrs].tolist()
         msg = wire.Telemetry(
             vessel=self.me + 1, step=st.step, t=st.t, e=wire.vec(diag[0:6]), z=wire.vec(diag[6:12]),
             v_tilde=wire.vec(self.state[0, VHAT] - np.asarray(st.nu_meas)), theta=wire.vec(self.state[0, THETA]),
             vartheta=wire.vec(self.state[0, VARTHETA]), tau=wire.vec(tau), formation_version=self.formation_version,
-            neighbour_ages={int(j) + 1: float(max(0.0, ages[j])) for j in self.nbrs if np.isfinite(ages[j])},
-            active=tuple(int(j) + 1 for j in np.nonzero(w > 0)[0]), controller=self.run.controller,
+            neighbour_ages={j: max(0.0, a) for j, a in zip(self.nbr_ids, ages) if math.isfinite(a)},
+            active=tuple((np.flatnonzero(w > 0) + 1).tolist()), controller=self.run.controller,
             dropped=self.dropped, samples=self.ticks, missed=self.missed, **self._timings,
         )
         self.tel_pub.put(wire.encode(msg))

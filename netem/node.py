@@ -20,7 +20,6 @@ from __future__ import annotations
 import sys
 import time
 
-import numpy as np
 
 from fleet.transport import keys, wire
 from fleet.run.linkbus import LinkBus, merge_update
@@ -351,7 +350,7 @@ class NetemNode:
                 self._faults_due(sim_t=t, bus_t=t)
                 for src in sorted(got):
                     p = got[src]
-                    self.bus.publish(src=src, t=p.t, payload=(np.asarray(p.eta), np.asarray(p.nu), p))
+                    self.bus.publish(src=src, t=p.t, payload=(None, None, p))  # (a bundle carries the Pose)
                 for dst in sorted(live):
                     self._bundle(dst, self.k, t)
                 held.pop(self.k, None)

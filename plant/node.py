@@ -61,7 +61,7 @@ class PlantNode:
         self.dist = run.dist.copy()
         self.dist_amp0 = run.dist[DISTURBANCE.slice("amplitude")].copy()
         self.traj = pack(sc.trajectory)
-        self.ctrl_in = wire.FifoInbox()
+        self.ctrl_in = wire.CountingInbox()  # (lockstep: a step's taus wake the loop once)
         self.cmd_in = wire.FifoInbox()
         self.ctrl_dec = wire.Decoder(wire.Control)
         self.cmd_dec = wire.Decoder(wire.Command)
@@ -132,11 +132,9 @@ class PlantNode:
         """(zenoh thread) Reply with the run's description (wire.RunInfo, encoded at start)."""
         query.reply(keys.run_info(run=self.rid), self.info_payload)
 
-    def _drain(self, timeout: float) -> None:
-        item = self.ctrl_in.get(timeout=timeout)
-        items = [item] if item is not None else []
-        items += self.ctrl_in.drain()
-        for key, payload in items:
+    def _drain(self, timeout: float, *, want: int = 1) -> None:
+        """Take the taus and commands that came, waiting up to ``timeout`` s for ``want`` taus."""
+        for key, payload in self.ctrl_in.take(want=want, timeout=timeout):
             msg = self.ctrl_dec.decode(payload)
             if msg is None or not 1 <= msg.vessel <= self.n:
                 if msg is not None:
@@ -276,12 +274,14 @@ class PlantNode:
     def publish_states(self, k: int, t: float, meas: np.ndarray) -> None:
         wall = time.time()
         self.sent_states.clear()
+        xs, ms = self.x.tolist(), meas.tolist()  # (what wire.vec gives, row by row: Python floats)
         for i in range(self.n):
             if i in self.dead or i in self.out:
                 continue
+            x, m = xs[i], ms[i]
             self.sent_states[i] = wire.VesselState(
-                vessel=i + 1, step=k, t=t, eta=wire.vec(self.x[i, :6]), nu=wire.vec(self.x[i, 6:]),
-                eta_meas=wire.vec(meas[i, :6]), nu_meas=wire.vec(meas[i, 6:]), paused=self.paused, wall=wall,
+                vessel=i + 1, step=k, t=t, eta=tuple(x[:6]), nu=tuple(x[6:]), eta_meas=tuple(m[:6]),
+                nu_meas=tuple(m[6:]), paused=self.paused, wall=wall,
             )
         if self.state_sink is not None:
             self.state_sink(k, list(self.sent_states.values()))
@@ -337,6 +337,8 @@ class PlantNode:
         next_tick = t_wall0
         diverged = False
         clock_every = max(1, int(round(run.control_hz / 20.0)))
+        substeps = run.substeps
+        h_sub = h / substeps  # (the same division as the engine's, once)
         while (forever or k < steps) and not self.stop:
             t = k * h
             if paced:  # a lockstep paced to at most `pace` x real time: the same steps, later
@@ -405,7 +407,7 @@ class PlantNode:
                 k += 1
                 break
             if not self.paused:
-                self.x = rk4_hold(t, self.x, saturate(tau, p.tau_max), h / run.substeps, run.substeps,
+                self.x = rk4_hold(t, self.x, saturate(tau, p.tau_max), h_sub, substeps,
                                   p.m_diag, p.d_diag, p.restoring, self.dist, run.current)
             k += 1
         wall = time.perf_counter() - t_wall0
@@ -459,7 +461,7 @@ class PlantNode:
             if time.monotonic() >= resend_at:
                 self._resend(k, missing)
                 resend_at = time.monotonic() + RESEND_S
-            self._drain(timeout=0.05)
+            self._drain(timeout=0.05, want=len(missing))
         else:
             return None, None
         got = self.pending.pop(k, {})

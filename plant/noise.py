@@ -30,4 +30,6 @@ class SensorNoise:
 def draw_fleet(noises: list[SensorNoise], *, rows: int = 1) -> np.ndarray:
     """The next `rows` samples of every vessel, (rows x N x 12): the one place that fixes how the
     per-vessel streams are consumed, shared by the engine and the plant node so their noise agrees."""
+    if not any(nz.enabled for nz in noises):  # no stream draws: zeros, in one allocation
+        return np.zeros((rows, len(noises), 12))
     return np.stack([nz.draw(rows=rows) for nz in noises], axis=1)

@@ -576,3 +576,33 @@ def test_fifo_inbox_sheds_its_oldest_backlog_past_a_limit():
     for i in range(2000):
         box.put("k", b"x")
     assert len(box.drain()) == 2000 and box.shed == 500
+
+
+def test_counting_inbox_wakes_its_consumer_once_the_count_is_reached():
+    """`CountingInbox.take(want=m, timeout=s)`: returns at once with what is pending when asked not to
+    wait; a waiting consumer stays asleep while fewer than m payloads are pending and gets all of
+    them, in arrival order, when the m-th comes; a take that returned leaves no wake-up behind (the
+    next one waits its timeout for a payload that never comes)."""
+    import threading
+    import time
+
+    box = wire.CountingInbox()
+    box.put("a", b"1")
+    box.put("b", b"2")
+    assert box.take(want=3, timeout=0.0) == [("a", b"1"), ("b", b"2")]
+    got: list = []
+    consumer = threading.Thread(target=lambda: got.append(box.take(want=3, timeout=60.0)))
+    consumer.start()
+    box.put("a", b"3")
+    box.put("b", b"4")
+    consumer.join(timeout=0.3)
+    assert consumer.is_alive() and not got, "woke with 2 of the 3 payloads it waits for"
+    box.put("c", b"5")
+    consumer.join(timeout=60.0)
+    assert not consumer.is_alive() and got == [[("a", b"3"), ("b", b"4"), ("c", b"5")]]
+    box.put("a", b"6")  # want is back to 1: this one leaves a wake-up token, taken with it
+    assert box.take(timeout=0.0) == [("a", b"6")]
+    t0 = time.monotonic()
+    assert box.take(want=1, timeout=0.2) == []
+    assert time.monotonic() - t0 >= 0.19, "a token left from an earlier take woke it"
+    assert box.received == 6

@@ -40,7 +40,7 @@ import math
 import queue
 import sys
 import threading
-from collections import Counter
+from collections import Counter, deque
 from typing import Annotated, Any, Generic, Literal, TypeVar, Union
 
 import msgspec
@@ -82,6 +82,7 @@ __all__ = [
     "Inbox",
     "LatestInbox",
     "FifoInbox",
+    "CountingInbox",
 ]
 
 WIRE_VERSION = 1
@@ -579,6 +580,59 @@ class LatestInbox:
 
     def __len__(self) -> int:
         return len(self._slots)
+
+
+class CountingInbox:
+    """Every payload in arrival order, for a consumer that knows how many it waits for: the plant,
+    for the taus of a lockstep step. ``take(want=m, timeout=s)`` sleeps until m payloads are
+    pending (or s pass), so a step's taus wake the plant once, not once per agent (it had woken
+    2.3 times a step for 4 agents, each wake-up a GIL hand-over in the hub's busiest thread). Use
+    the instance as the zenoh handler; the callback appends to a deque and wakes the consumer only
+    when the count is reached (``SimpleQueue`` tokens: never blocks zenoh's thread). A wake-up
+    that comes early (a token left from an earlier take, or a payload the consumer does not count)
+    returns what is there: the consumer checks and takes again, as with `FifoInbox`.
+    """
+
+    __slots__ = ("_items", "_wake", "want", "received")
+
+    def __init__(self) -> None:
+        self._items: deque[tuple[str, bytes]] = deque()
+        self._wake: queue.SimpleQueue[None] = queue.SimpleQueue()
+        self.want = 1
+        self.received = 0
+
+    def __call__(self, sample: Any) -> None:
+        self.put(*_key_and_bytes(sample))
+
+    def put(self, key: str, payload: bytes) -> None:
+        self._items.append((key, payload))
+        self.received += 1  # approximate under concurrent callbacks; informational only
+        if len(self._items) >= self.want:
+            self._wake.put(None)
+
+    def take(self, *, want: int = 1, timeout: float = 0.0) -> list[tuple[str, bytes]]:
+        """Everything pending, oldest first, once ``want`` payloads are (or after ``timeout`` s;
+        0: at once, without waiting)."""
+        self.want = max(1, want)
+        if timeout > 0 and len(self._items) < self.want:
+            try:
+                self._wake.get(timeout=timeout)
+            except queue.Empty:
+                pass
+        self.want = 1
+        try:
+            while True:
+                self._wake.get_nowait()
+        except queue.Empty:
+            pass
+        out = []
+        pop = self._items.popleft
+        try:
+            while True:
+                out.append(pop())
+        except IndexError:
+            pass
+        return out
 
 
 class FifoInbox:
