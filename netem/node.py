@@ -275,7 +275,7 @@ class NetemNode:
         state = self.step_states.get(step, {}).get(dst) if self.poses_in_process else None
         payload = wire.encode(wire.PoseBundle(dst=dst + 1, step=step, t=t, poses=poses, state=state))
         self.sent_bundles[dst] = (step, payload)
-        if self.lose and self.lose.take(f"bundle{dst + 1}", step):
+        if self.lose.pending and self.lose.take(f"bundle{dst + 1}", step):
             return
         self.rx_pubs[dst].put(payload)
 

@@ -286,7 +286,7 @@ class PlantNode:
         if self.state_sink is not None:
             self.state_sink(k, list(self.sent_states.values()))
         for i, msg in self.sent_states.items():
-            if self.lose and self.lose.take(f"state{i + 1}", k):
+            if self.lose.pending and self.lose.take(f"state{i + 1}", k):
                 continue
             if self.heard[i]:  # (a hub's: only while a viewer or a recorder subscribes)
                 self.pubs[i].put(wire.encode(msg))

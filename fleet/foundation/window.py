@@ -41,20 +41,22 @@ class DelayWindow:
     a preallocated ring, and how many in all. Quantiles are np.percentile's (`percentiles`): a
     p50/p99 summary of 2000 samples costs ~10 us here, against 130 us for np.percentile of a deque."""
 
-    __slots__ = ("_buf", "_next", "count")
+    __slots__ = ("_buf", "_size", "_next", "count")
 
     def __init__(self, size: int) -> None:
         """size: how many of the newest samples the window holds, >= 1."""
         if int(size) < 1:
             raise ValueError(f"size: expected >= 1, got {size!r}")
         self._buf = np.empty(int(size))
+        self._size = int(size)
         self._next = 0
         self.count = 0
 
     def add(self, delay_s: float) -> None:
         """One sample, s (a negative one, clock skew between hosts, counts as 0)."""
-        self._buf[self._next] = max(0.0, delay_s)
-        self._next = (self._next + 1) % self._buf.size
+        i = self._next
+        self._buf[i] = delay_s if delay_s > 0.0 else 0.0  # (negative or NaN: 0, as max(0.0, delay_s))
+        self._next = i + 1 if i + 1 < self._size else 0
         self.count += 1
 
     def __len__(self) -> int:

@@ -28,8 +28,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -37,9 +36,10 @@ from netem.link import Link, link_seed
 from netem.spec import NetemSpec, parse_netem_spec
 
 
-@dataclass(frozen=True)
-class Delivered:
-    """A pose as it reaches its receiver (sim or wall seconds)."""
+class Delivered(NamedTuple):
+    """A pose as it reaches its receiver (sim or wall seconds). A NamedTuple, as `netem.link.Delivery`
+    is: one is made per delivered copy, and a frozen dataclass's ``__init__`` (``object.__setattr__``
+    per field) was a tenth of a hub's netem thread with 16 agents."""
 
     src: int
     t_sent: float

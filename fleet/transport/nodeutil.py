@@ -32,17 +32,14 @@ PARENT_POLL_S = 0.5  # how often a node started by a launcher checks that its la
 
 
 class LoseOnce:
-    """The messages one node is to leave out once (LOSE_ONCE_ENV), as (what, step) pairs."""
+    """The messages one node is to leave out once (LOSE_ONCE_ENV), as (what, step) pairs. A node's hot
+    path tests ``pending`` before it builds a message's name (``if lose.pending and
+    lose.take(f"state{v}", k)``): a string per message and step otherwise."""
 
     __slots__ = ("pending",)
 
     def __init__(self, pending: set[tuple[str, int]]) -> None:
         self.pending = set(pending)
-
-    def __bool__(self) -> bool:
-        """Any message still to be left out: callers test this before building a message's name
-        (``if lose and lose.take(f"state{v}", k)``), a string per message a step otherwise."""
-        return bool(self.pending)
 
     def take(self, what: str, step: int) -> bool:
         """True if message ``what`` of step ``step`` is to be left out (then it is forgotten: once)."""
