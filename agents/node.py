@@ -244,7 +244,7 @@ class AgentNode:
     def start(self) -> bool:
         self.warm_up()
         # with the hub nobody in the loop reads the pose (its netem node takes it from the plant,
-        # fleet.nodes.hub): it still goes out, for whoever listens (a recorder, a viewer)
+        # fleet.nodes.hub): it still goes out while someone listens (a recorder), see _pose_heard
         pubs = [self.tau_pub] if self.opts.hub else [self.tx_pub, self.tau_pub]
         ok = wait_matching(pubs, timeout=self.opts.start_timeout, stop=self.stop)
         self._fetch_formation()

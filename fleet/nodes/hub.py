@@ -17,7 +17,7 @@ netem node makes the poses itself instead of reading the agents' tx keys. In loc
 then carries its agent's state (`wire.PoseBundle.state`): a step is two legs, bundle -> agent and
 tau -> hub, and the agents the plant serves at a step are its members. In realtime the poses enter
 the links when the plant publishes. The agents' poses and the plant's states still go out, for the
-viewer and the recorder.
+viewer and the recorder, while one subscribes (`fleet.transport.session.MatchingFlag`).
 
 When ready it prints ``router listening on ENDPOINT`` (flushed), as `fleet.transport.router` does,
 then runs the plant to its end. The end of the run is the plant's result file (``--result``): the
