@@ -36,8 +36,9 @@ TIMING_WINDOW = 2000
 #: realtime: how long (in control periods) an agent waits for its neighbours' poses of the same sample
 FRESH_WAIT = 0.4
 
-#: s of wall time the telemetry's timing fields (percentiles of the link delays, the state delay, the
-#: period jitter and the latency) are reused for before they are computed again. Computed for every
+#: s of wall time the percentiles in the telemetry's timing fields (link delays, state delay, period
+#: jitter, latency) are reused for before they are computed again; the sample counts beside them are
+#: always the current ones, and a window's first percentiles are computed at once. Computed for every
 #: message (20 Hz), their four to six partial sorts of 2000 samples were ~40 us of an agent's 180 us
 #: lockstep step (thread CPU, 4 agents at 100 Hz with the hub); a display's figures need no more
 #: than two updates a second
@@ -103,8 +104,8 @@ class AgentNode:
         # with the hub no one in the loop reads this agent's pose (the hub makes it from the plant's
         # state): it is encoded and sent only while someone (a recorder, say) subscribes to it
         self._pose_heard = MatchingFlag(self.tx_pub) if self.hub else True
-        self._timings: dict = {}  # the telemetry's timing fields, as last computed (TIMING_REFRESH_S)
-        self._timings_at = -math.inf  # time.monotonic() when they were
+        self._pct: dict = {}  # window name -> its percentiles (s) as last computed (TIMING_REFRESH_S)
+        self._pct_at = -math.inf  # time.monotonic() when they were
         self.lateness = DelayWindow(TIMING_WINDOW)  # realtime: |interval between samples - k h|, s
         self.latency = DelayWindow(TIMING_WINDOW)  # realtime: plant's state publication -> this tau, s
         self.missed = 0
@@ -205,9 +206,9 @@ class AgentNode:
             if now - self.last_tel < 1.0 / self.opts.telemetry_hz:
                 return
             self.last_tel = now
-        if now - self._timings_at >= TIMING_REFRESH_S:
-            self._timings = self._timing_fields()
-            self._timings_at = now
+        refresh = now - self._pct_at >= TIMING_REFRESH_S
+        if refresh:
+            self._pct_at = now
         ages = self.table.ages(t=st.t)[self.nbrs].tolist()
         msg = wire.Telemetry(
             vessel=self.me + 1, step=st.step, t=st.t, e=wire.vec(diag[0:6]), z=wire.vec(diag[6:12]),
@@ -215,18 +216,34 @@ class AgentNode:
             vartheta=wire.vec(self.state[0, VARTHETA]), tau=wire.vec(tau), formation_version=self.formation_version,
             neighbour_ages={j: max(0.0, a) for j, a in zip(self.nbr_ids, ages) if math.isfinite(a)},
             active=tuple((np.flatnonzero(w > 0) + 1).tolist()), controller=self.run.controller,
-            dropped=self.dropped, samples=self.ticks, missed=self.missed, **self._timings,
+            dropped=self.dropped, samples=self.ticks, missed=self.missed, **self._timing_fields(refresh=refresh),
         )
         self.tel_pub.put(wire.encode(msg))
 
-    def _timing_fields(self) -> dict:
-        """The telemetry's timing fields now (wall clock, ms): period jitter p99 and state-to-tau
-        p50 (realtime), (p50, p99, samples) of every incoming link's delay and of the plant's state."""
+    def _timing_fields(self, *, refresh: bool) -> dict:
+        """The telemetry's timing fields (wall clock, ms): period jitter p99 and state-to-tau p50
+        (realtime), (p50, p99, samples) of every incoming link's delay and of the plant's state. The
+        percentiles are those last computed unless ``refresh`` (or a window has none yet); the
+        sample counts are the current ones."""
+        def pct(name: str, d: DelayWindow, percents: tuple[float, ...]) -> tuple[float, ...] | None:
+            if not d.count:
+                return None
+            got = self._pct.get(name)
+            if got is None or refresh:
+                got = self._pct[name] = d.quantiles(percents=percents)
+            return got
+
+        def summary(name: str, d: DelayWindow) -> tuple[float, float, int] | None:
+            q = pct(name, d, (50.0, 99.0))
+            return None if q is None else (q[0] * 1e3, q[1] * 1e3, d.count)
+
+        jit = pct("lateness", self.lateness, (99.0,))
+        lat = pct("latency", self.latency, (50.0,))
         return dict(
-            period_jitter_ms=self.lateness.quantiles(percents=(99.0,))[0] * 1e3 if self.lateness.count else None,
-            state_to_tau_ms=self.latency.quantiles(percents=(50.0,))[0] * 1e3 if self.latency.count else None,
-            link_delays={j + 1: s for j, d in self.link_delay.items() if (s := d.summary()) is not None},
-            state_delay=self.state_delay.summary(),
+            period_jitter_ms=None if jit is None else jit[0] * 1e3,
+            state_to_tau_ms=None if lat is None else lat[0] * 1e3,
+            link_delays={j + 1: s for j, d in self.link_delay.items() if (s := summary(f"link{j}", d)) is not None},
+            state_delay=summary("state", self.state_delay),
         )
 
     # ---- loops -----------------------------------------------------------------------------------

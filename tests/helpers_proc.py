@@ -263,7 +263,11 @@ class FleetRun:
         lines = [ln for ln in self.stdout().splitlines() if ln.strip()]
         if not lines:
             raise AssertionError(f"no stdout from fleet run; stderr:\n{self.diagnostics()}")
-        return json.loads(lines[-1])
+        try:
+            return json.loads(lines[-1])
+        except json.JSONDecodeError:  # no report (the launcher says why on stderr, the nodes in their logs)
+            raise AssertionError(f"no JSON report from fleet run (last line {lines[-1]!r}):\n"
+                                 f"{self.diagnostics()}") from None
 
     def logdir(self) -> Path | None:
         """The launcher's node-log directory /tmp/fleet-<run>-*/."""
