@@ -317,8 +317,8 @@ class AgentNode:
         return None
 
     def _send_pose(self, st: wire.VesselState) -> None:
-        """Lockstep: this sample's pose out, kept (step, payload) for the repeat protocol (with the
-        hub: only while someone subscribes to it, and not kept: the hub never asks for it)."""
+        """Lockstep: this sample's pose out, kept (step, payload) for the repeat protocol. With the hub
+        only while someone subscribes to it: the hub takes the pose from the plant, never from here."""
         if self.hub and not self._pose_heard:
             return
         pose = wire.encode(wire.pose_of(st, wall=time.time()))
