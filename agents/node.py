@@ -26,7 +26,8 @@ from fleet.foundation.reference import pack
 from fleet.foundation.window import DelayWindow
 from fleet.run.runspec import run_spec_from_args, stale_from_run
 from fleet.run.scenario import ScenarioError
-from fleet.transport.session import MatchingFlag, config_from_args, declare_lockstep_publisher, open_session
+from fleet.transport.session import (MatchingFlag, config_from_args, declare_lockstep_publisher, open_session,
+                                     use_one_link_runtime)
 
 #: realtime: samples behind the reported jitter/latency percentiles (20 s at 100 Hz). np.percentile on a
 #: 20000-sample deque cost 0.87 ms per call, twice per telemetry message at 20 Hz: 3.5 % of a core per
@@ -467,6 +468,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.id <= run.n:
         print(f"fleet agent: --id must be in 1..{run.n}", file=sys.stderr)
         return 2
+    use_one_link_runtime()  # a client with one link (before the session: zenoh reads it once)
     with open_session(config_from_args(args)) as s:
         node = AgentNode(s, run, NodeOptions.from_args(args), stop)
         if not node.start():

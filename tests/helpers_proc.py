@@ -113,6 +113,16 @@ def argv_of(cmdline: Sequence[str] | None) -> list[str]:
     return cl[0].split() if len(cl) == 1 and " " in cl[0] else cl
 
 
+def thread_names(proc: psutil.Process) -> list[str]:
+    """The names of a process's threads (Linux: /proc/PID/task/*/comm), sorted; zenoh names its own
+    after their runtime pool ("rx-0", "tx-0", "app-0", ...)."""
+    names = []
+    for tid in os.listdir(f"/proc/{proc.pid}/task"):
+        with contextlib.suppress(OSError):
+            names.append(Path(f"/proc/{proc.pid}/task/{tid}/comm").read_text().strip())
+    return sorted(names)
+
+
 def is_fork_server(cmdline: Sequence[str] | None) -> bool:
     return argv_of(cmdline)[:2] == ["fleet", "fork-server"]
 

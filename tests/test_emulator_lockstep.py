@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import re
 import threading
 
 import msgspec
@@ -134,9 +135,11 @@ def test_an_agents_hub_bundle_carries_only_its_state_and_its_links_deliveries(tm
     poses of its in-neighbours only, each equal to the plant's published measurement of its source
     at the pose's step (what that agent would send: `wire.pose_of`); nothing of vessel 4. Agent 2's
     own pose, which no one in the loop reads with the hub, still goes out once someone subscribes
-    to it (the agent sends it only while a subscriber matches): the plant's measurement too."""
+    to it (the agent sends it only while a subscriber matches): the plant's measurement too.
+    The agent runs zenoh's runtime for one link (`fleet.transport.session.ONE_LINK_RUNTIME`): its
+    app pool is handed over to rx, so it has no thread of an app pool (zenoh's default starts two)."""
     from fleet.transport import keys, wire
-    from helpers_proc import zenoh_client
+    from helpers_proc import thread_names, zenoh_client
 
     args = [str(PAPER), "--t-end", "20", "--control-rate", "100", "--seed", "7", "--case", "noise", "--netem",
             NETEM, "--hub", "--pace", "4"]
@@ -146,6 +149,8 @@ def test_an_agents_hub_bundle_carries_only_its_state_and_its_links_deliveries(tm
     lock = threading.Lock()
     with fleet_run(args, tmp_path, tag="ls-hub-view") as fr:
         fr.wait_ready()
+        pools = {n.split("-")[0] for n in thread_names(fr.node("agent", "--id", "2")) if re.fullmatch(r"[a-z]+-\d+", n)}
+        assert pools == {"rx", "tx", "net"}, pools
         with zenoh_client(fr.endpoint) as s:
             dec_st = wire.Decoder(wire.VesselState)
 

@@ -499,3 +499,53 @@ def test_wait_helpers(router):
             assert time.monotonic() < deadline
         with pytest.raises(TimeoutError):
             wait_tokens(a, keys.all_liveliness(run=run, role="plant"), 1, 0.1)
+
+
+def test_one_link_runtime_is_set_unless_the_user_chose_one():
+    """An agent's zenoh runtime pools: ONE_LINK_RUNTIME when ZENOH_RUNTIME is unset; a value the
+    user set (the launcher passes its environment to every node) is kept, never overwritten."""
+    from fleet.transport.session import ONE_LINK_RUNTIME, use_one_link_runtime
+
+    env: dict[str, str] = {"PATH": "/usr/bin"}
+    assert use_one_link_runtime(environ=env) == ONE_LINK_RUNTIME
+    assert env == {"PATH": "/usr/bin", "ZENOH_RUNTIME": ONE_LINK_RUNTIME}
+    mine = {"ZENOH_RUNTIME": "(rx: (worker_threads: 3))"}
+    assert use_one_link_runtime(environ=mine) == "(rx: (worker_threads: 3))"
+    assert mine == {"ZENOH_RUNTIME": "(rx: (worker_threads: 3))"}
+
+
+def test_one_link_runtime_is_what_zenoh_parses():
+    """ONE_LINK_RUNTIME is valid for zenoh (a bad RON string makes zenoh panic at its first session):
+    a fresh interpreter with it opens two sessions linked over loopback and carries a sample, and
+    zenoh starts no thread of an app pool (the handover) where its default starts some, and two
+    threads fewer in all: one rx worker instead of two, and no app worker (a blocking thread the
+    app pool may start is then rx's). Checked to fail with the rx setting alone."""
+    from fleet.transport.session import ONE_LINK_RUNTIME
+
+    code = textwrap.dedent("""
+        import json, os, threading
+        from fleet.transport.session import free_tcp_port, make_config, open_session
+        ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+        got = threading.Event()
+        with open_session(make_config(mode="peer", listen=[ep])) as a, \\
+                open_session(make_config(mode="peer", listen=["tcp/127.0.0.1:0"], connect=[ep])) as b:
+            a.declare_subscriber("t/x", lambda _: got.set())
+            while not got.is_set():
+                b.put("t/x", b"1")
+                got.wait(0.05)
+            names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+        print(json.dumps(sorted(n for n in names if n.split("-")[0] in ("rx", "app", "tx", "acc", "net"))))
+    """)
+
+    def pools(value: str | None) -> list[str]:
+        env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+        if value is not None:
+            env["ZENOH_RUNTIME"] = value
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
+                             cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    default, one = pools(None), pools(ONE_LINK_RUNTIME)
+    assert any(n.startswith("app-") for n in default) and not any(n.startswith("app-") for n in one), (default, one)
+    assert len(one) == len(default) - 2, (default, one)

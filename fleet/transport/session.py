@@ -12,6 +12,11 @@ Lockstep traffic must be published reliable with ``CongestionControl.BLOCK``: wi
 DROP, bursts (a bundle fanned out to >= 12 clients through one router) are dropped silently and a
 lockstep barrier waits forever. Use :func:`declare_lockstep_publisher`.
 
+zenoh's runtime pools (the ``ZENOH_RUNTIME`` environment variable, read once, when the process
+opens its first session): an agent is a client with one link, and :func:`use_one_link_runtime`
+gives it one rx worker with the app pool handed over to it (:data:`ONE_LINK_RUNTIME`), unless the
+user has set the variable.
+
 Typical node::
 
     parser = argparse.ArgumentParser(); add_zenoh_args(parser)
@@ -30,12 +35,13 @@ import atexit
 import contextlib
 import ipaddress
 import json
+import os
 import re
 import socket
 import threading
 import time
 import weakref
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, MutableMapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +62,8 @@ __all__ = [
     "alive_tokens",
     "wait_tokens",
     "free_tcp_port",
+    "ONE_LINK_RUNTIME",
+    "use_one_link_runtime",
     "router_endpoint",
     "is_loopback_endpoint",
 ]
@@ -71,6 +79,25 @@ LOOPBACK_HOST = "127.0.0.1"
 _ENDPOINT_RE = re.compile(r"^(?P<proto>[A-Za-z0-9_-]+)/(?P<addr>[^?#]*)(?P<rest>[?#].*)?$")
 _HOSTPORT_PROTOS = {"tcp", "udp", "tls", "quic", "ws", "wss"}
 _LOCAL_PROTOS = {"unixsock-stream", "unixpipe", "vsock"}
+
+
+#: zenoh's runtime pools (RON, as the ``ZENOH_RUNTIME`` environment variable takes them) for a
+#: process whose one session is a client with one link: one rx worker (zenoh's default is two) and
+#: the app pool handed over to it (its own thread by default); tx keeps its thread. Per lockstep step
+#: an agent's bundle was read by one of two rx workers that took turns, and zenoh's app tasks woke a
+#: third thread. With this, 16 agents with the hub ran 3.55-3.73x real time against 2.42-3.23x
+#: (3 pairs, same session) and 4 agents 11.2-11.6x against 10.9-11.2x; the demo's agents used
+#: ~0.9x the CPU. README "Performance", issue 14, stop 24.
+ONE_LINK_RUNTIME = "(rx: (worker_threads: 1), app: (handover: rx))"
+
+
+def use_one_link_runtime(*, environ: MutableMapping[str, str] | None = None) -> str:
+    """Give this process :data:`ONE_LINK_RUNTIME` unless ``ZENOH_RUNTIME`` is already set (the user's
+    choice stands; the launcher passes its environment to every node). Call it before the process
+    opens its first zenoh session: zenoh reads the variable once, when it starts its runtimes.
+    ``environ``: the environment to read and write (default ``os.environ``). Returns the value in effect."""
+    env = os.environ if environ is None else environ
+    return env.setdefault("ZENOH_RUNTIME", ONE_LINK_RUNTIME)
 
 
 def router_endpoint(port: int = DEFAULT_ROUTER_PORT, host: str = LOOPBACK_HOST) -> str:
