@@ -26,7 +26,7 @@ from fleet.foundation.reference import pack
 from fleet.foundation.window import DelayWindow
 from fleet.run.runspec import run_spec_from_args, stale_from_run
 from fleet.run.scenario import ScenarioError
-from fleet.transport.session import (MatchingFlag, config_from_args, declare_lockstep_publisher, open_session,
+from fleet.transport.session import (ChannelInbox, MatchingFlag, config_from_args, declare_lockstep_publisher, open_session,
                                      use_one_link_runtime)
 
 #: realtime: samples behind the reported jitter/latency percentiles (20 s at 100 Hz). np.percentile on a
@@ -96,7 +96,14 @@ class AgentNode:
         self._rt_ahead: wire.VesselState | None = None  # realtime hub: a state seen while awaiting poses
         if not self.hub:
             session.declare_subscriber(self.state_key, self.state_in)
-        session.declare_subscriber(keys.pose_rx(run=self.rid, vessel=me1), self.rx_in)
+        rx_key = keys.pose_rx(run=self.rid, vessel=me1)
+        # lockstep with a hub: one bundle a step and nothing else to wait for, so the bundles wait in
+        # zenoh's own FIFO and the loop blocks there (ChannelInbox: no Python thread per message)
+        self.rx_channel = ChannelInbox(session, rx_key) if self.hub and self.mode == "lockstep" else None
+        if self.rx_channel is None:
+            session.declare_subscriber(rx_key, self.rx_in)
+        else:
+            stop.on_set(self.rx_channel.wake)
         self.form_key = keys.formation(run=self.rid)  # read at every step: built once
         session.declare_subscriber(self.form_key, self.form_in)
         self.tx_pub = declare_lockstep_publisher(session, keys.pose_tx(run=self.rid, vessel=me1))
@@ -335,10 +342,10 @@ class AgentNode:
         k = 0
         me1 = self.me + 1
         while not self.stop:
-            item = self.rx_in.get(timeout=0.05)
-            if item is None:
+            payload = self.rx_channel.get()
+            if payload is None:  # woken: stopped
                 continue
-            b = self.rx_dec.decode(item[1])
+            b = self.rx_dec.decode(payload)
             if b is None or b.dst != me1 or b.state is None or b.state.vessel != me1 or b.state.step != b.step:
                 continue
             if b.step < k:

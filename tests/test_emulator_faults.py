@@ -177,7 +177,7 @@ def _assert_clean_exit(fr, sig: int, *, budget_s: float) -> None:
     dt = time.monotonic() - t0
     print(f"\n{signal.Signals(sig).name}: launcher exited {rc} after {1e3 * dt:.0f} ms")
     assert rc != 0, "a stopped run is not a success"  # 130 by convention
-    assert dt < budget_s, f"{signal.Signals(sig).name}: took {dt:.1f} s"
+    assert dt < budget_s, f"{signal.Signals(sig).name}: took {dt:.1f} s\n{fr.diagnostics()}"
     left = [p for p in map(_proc, pids) if p is not None]
     assert left == [], f"node processes left behind: {[p.cmdline() for p in left]}"
     assert procs_with(fr.run_id) == [], "a process with the run id in its command line survived"

@@ -311,6 +311,43 @@ def test_latest_inbox_over_zenoh(router):
         assert inbox.take() == {key: bytes([49])}
 
 
+def test_channel_inbox_delivers_in_order_and_a_wake_up_stays_in_its_session(router):
+    """`ChannelInbox`: every sample of its key in order (an empty payload is a sample, not a
+    wake-up); `wake` from another thread ends a `get` that blocks, as a `StopFlag` hook does; and
+    the wake-up never reaches another session's subscriber of the same key."""
+    from fleet.transport.nodeutil import StopFlag
+    from fleet.transport.session import ChannelInbox
+
+    _, ep = router
+    key = keys.pose_rx(run="test", vessel=3)
+    with client(ep) as a, client(ep) as b:
+        inbox = ChannelInbox(b, key)
+        other: list[bytes] = []
+        a.declare_subscriber(key, lambda smp: other.append(smp.payload.to_bytes()))
+        pub = declare_lockstep_publisher(a, key)
+        wait_until(lambda: pub.matching_status.matching, 5, "publisher matching")
+        sent = [bytes([i]) * (i % 3) for i in range(40)]  # some of them empty
+        for p in sent:
+            pub.put(p)
+        assert [inbox.get() for _ in sent] == sent
+        stop = StopFlag(install=False)
+        stop.on_set(inbox.wake)
+        got: list[object] = []
+        t = threading.Thread(target=lambda: got.append(inbox.get()))
+        t.start()
+        t.join(0.3)
+        assert t.is_alive() and got == []  # blocked: nothing came, nothing woke it
+        stop.set()
+        t.join(10.0)
+        assert not t.is_alive() and got == [None]
+        # a sample of b's own after the wake-up: b's subscriber and a's both get it, and a wake-up
+        # that had left b would have reached a before it (one session's puts on a key stay in order)
+        b.put(key, b"marker")
+        assert inbox.get() == b"marker"
+        wait_until(lambda: len(other) == len(sent) + 1, 5, "the other session's samples")
+        assert other == [*sent, b"marker"]
+
+
 def test_runs_are_isolated_on_one_router(router):
     _, ep = router
     n = 40

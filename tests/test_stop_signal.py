@@ -123,3 +123,21 @@ def test_a_node_whose_launcher_dies_stops_without_the_kernel_signal():
                 os.kill(node_pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+
+
+def test_on_set_calls_once_when_set_and_at_once_if_already_set():
+    import threading
+
+    from fleet.transport.nodeutil import StopFlag
+
+    flag = StopFlag(install=False)
+    calls: list[str] = []
+    done = threading.Event()
+    flag.on_set(lambda: (calls.append("a"), done.set()))
+    assert not done.wait(0.2) and calls == []  # not before the flag is set
+    flag.set()
+    assert done.wait(10.0) and calls == ["a"]
+    late = threading.Event()
+    flag.on_set(late.set)  # already set: called at once
+    assert late.wait(10.0)
+    assert calls == ["a"]

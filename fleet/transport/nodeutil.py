@@ -218,6 +218,15 @@ class StopFlag:
     def set(self) -> None:
         self.event.set()
 
+    def on_set(self, fn: Callable[[], object]) -> None:
+        """Call ``fn()`` once, from a thread of its own, when the flag is set (at once if it is):
+        to wake a loop that blocks where the flag cannot be polled (`fleet.transport.session.ChannelInbox`)."""
+        def call() -> None:
+            self.event.wait()
+            fn()
+
+        threading.Thread(target=call, name="stop-hook", daemon=True).start()
+
     def is_set(self) -> bool:
         return self.event.is_set()
 

@@ -58,6 +58,7 @@ __all__ = [
     "ManagedSession",
     "declare_lockstep_publisher",
     "NewestSubscription",
+    "ChannelInbox",
     "wait_matching",
     "alive_tokens",
     "wait_tokens",
@@ -544,6 +545,41 @@ class NewestSubscription:
         while (sample := self.sub.try_recv()) is not None:
             out[str(sample.key_expr)] = sample.payload.to_bytes()
         return out
+
+
+class ChannelInbox:
+    """The samples of one key expression, in order, waiting in zenoh's own FIFO
+    (``zenoh.handlers.FifoChannel``) for one consumer thread, which blocks in zenoh with the GIL
+    released: zenoh's rx thread hands each sample to it directly. A callable handler
+    (`fleet.transport.wire.FifoInbox`) runs in a Python thread of its own that then wakes the
+    consumer, a thread wake-up and a GIL hand-over more per message. For a loop that waits for one
+    message at a time and has nothing else to wait for (a lockstep agent of a hub, its bundles).
+
+    zenoh's ``recv`` has no timeout, so :meth:`get` blocks until a sample comes or :meth:`wake` (any
+    thread; a `StopFlag` hook, say) puts a wake-up on the key for this session alone
+    (``Locality.SESSION_LOCAL``: no other session sees it). zenoh's FIFO blocks zenoh's rx thread
+    when full: ``capacity`` samples must cover what can arrive between two gets."""
+
+    #: the attachment of a wake-up (no remote sample has it: wake-ups never leave the session)
+    WAKE = b"fleet-wake"
+
+    def __init__(self, session: Any, key: str, *, capacity: int = 256) -> None:
+        self._session = session
+        self._key = key
+        self.sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+
+    def get(self) -> bytes | None:
+        """The next sample's payload, waiting as long as it takes; None for a wake-up."""
+        sample = self.sub.recv()
+        att = sample.attachment
+        if att is not None and att.to_bytes() == self.WAKE:
+            return None
+        return sample.payload.to_bytes()
+
+    def wake(self) -> None:
+        """Make a blocked (or the next) :meth:`get` return None. Nothing to wake once the session is closed."""
+        with contextlib.suppress(zenoh.ZError):
+            self._session.put(self._key, b"", attachment=self.WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
 
 def declare_lockstep_publisher(
