@@ -560,7 +560,8 @@ class ChannelInbox:
     (``Locality.SESSION_LOCAL``: no other session sees it). zenoh's FIFO blocks zenoh's rx thread
     when full: ``capacity`` samples must cover what can arrive between two gets."""
 
-    #: the attachment of a wake-up (no remote sample has it: wake-ups never leave the session)
+    #: the attachment of a wake-up (the wake-ups never leave the session; a remote sample that
+    #: carried it would only make the loop look at its stop flag once more)
     WAKE = b"fleet-wake"
 
     def __init__(self, session: Any, key: str, *, capacity: int = 256) -> None:
