@@ -20,7 +20,7 @@ from agents.controllers import THETA, VARTHETA, VHAT, controller_step
 from agents.neighbours import NeighbourTable
 from fleet.transport import keys, wire
 from fleet.run.closedloop import reference_all, reference_all_into
-from fleet.transport.nodeutil import StopFlag, lose_once_from_env, wait_matching
+from fleet.transport.nodeutil import StopFlag, dump_stacks_on_signal, lose_once_from_env, wait_matching
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.foundation.reference import pack
 from fleet.foundation.window import DelayWindow
@@ -467,6 +467,7 @@ def main(argv: list[str] | None = None) -> int:
                         "each bundle carries this vessel's state")
     args = p.parse_args(argv)
     stop = StopFlag()
+    dump_stacks_on_signal()  # the launcher asks for the stacks of a node that does not stop
     try:
         run = run_spec_from_args(args)
     except (ScenarioError, ValueError) as exc:

@@ -23,7 +23,7 @@ import time
 
 from fleet.transport import keys, wire
 from fleet.run.linkbus import LinkBus, merge_update
-from fleet.transport.nodeutil import LiveSet, StopFlag, lose_once_from_env, wait_matching
+from fleet.transport.nodeutil import LiveSet, StopFlag, dump_stacks_on_signal, lose_once_from_env, wait_matching
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.run.runspec import netem_from_args, run_spec_from_args
 from fleet.run.scenario import ScenarioError, link_schedule
@@ -426,6 +426,7 @@ def main(argv: list[str] | None = None) -> int:
     p = node_parser("fleet netem", "The netem node: per-link delay, jitter, loss, ... between agents.")
     args = p.parse_args(argv)
     stop = StopFlag()
+    dump_stacks_on_signal()  # the launcher asks for the stacks of a node that does not stop
     try:
         run = run_spec_from_args(args)
         spec = netem_from_args(run, args.netem)

@@ -24,7 +24,7 @@ import numpy as np
 
 from fleet.transport import keys, wire
 from fleet.run.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all
-from fleet.transport.nodeutil import LiveSet, StopFlag, lose_once_from_env, wait_matching
+from fleet.transport.nodeutil import LiveSet, StopFlag, dump_stacks_on_signal, lose_once_from_env, wait_matching
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.run.outages import outages_of
 from fleet.foundation.reference import pack
@@ -492,6 +492,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--result", default=None, metavar="FILE.npz", help="write the recorded run here at the end")
     args = p.parse_args(argv)
     stop = StopFlag()
+    dump_stacks_on_signal()  # the launcher asks for the stacks of a node that does not stop
     try:
         run, opts, info = plant_inputs(args)
     except (ScenarioError, ValueError) as exc:

@@ -11,7 +11,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from helpers_proc import FleetRun, run_to_end
+from helpers_proc import FleetRun, run_to_end, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -76,3 +76,36 @@ def test_stopped_run_says_interrupted(tmp_path):
     out = fr.stdout()
     assert "interrupted (partial metrics)" in out and ": ok," not in out, out
     assert _folders(fr.run_id) == []  # a clean stop is not a failure: nothing left behind
+
+
+def test_a_node_that_does_not_stop_prints_its_threads_stacks(tmp_path, capsys):
+    """`Child.report_stuck` (the launcher, when a node has not stopped in time): the node answers
+    `STACKS_SIGNAL` from `dump_stacks_on_signal` with every thread's stack in its log, and the
+    launcher prints it, so a hang says where it is (here: a thread blocked in `stuck_in_here`)."""
+    import sys
+
+    from fleet.apps.launcher import Child
+
+    code = (
+        "import sys, threading, time\n"
+        "from fleet.transport.nodeutil import dump_stacks_on_signal\n"
+        "dump_stacks_on_signal()\n"
+        "def stuck_in_here():\n"
+        "    threading.Event().wait(120)\n"
+        "threading.Thread(target=stuck_in_here, daemon=True).start()\n"
+        "print('ready', file=sys.stderr, flush=True)\n"
+        "time.sleep(120)\n"
+    )
+    c = Child("plant", [sys.executable, "-c", code], tmp_path)
+    try:
+        wait_until(lambda: "ready" in c.tail() or c.proc.poll() is not None, timeout=60, what="the node to start")
+        assert "ready" in c.tail(), c.tail()
+        c.report_stuck("did not stop within 20 s of SIGTERM")
+        err = capsys.readouterr().err
+        assert "fleet run: plant did not stop within 20 s of SIGTERM; its threads' stacks" in err, err
+        assert "stuck_in_here" in err and "most recent call first" in err, err
+        assert c.proc.poll() is None  # a stack dump, not a stop
+    finally:
+        c.proc.kill()
+        c.proc.wait(timeout=30)
+        c.log.close()

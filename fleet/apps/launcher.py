@@ -26,13 +26,17 @@ import numpy as np
 from fleet.apps.cli import add_run_options
 from fleet.apps.forkserver import ForkServer, ForkServerError
 from fleet.apps.hosts import HostsError, load_hosts, plan_run
-from fleet.transport.nodeutil import StopFlag, child_env, die_with_parent
+from fleet.transport.nodeutil import STACKS_SIGNAL, StopFlag, child_env, die_with_parent
 from fleet.transport.options import nonneg_int, pace_value, port_value, positive_seconds, rate_hz, run_id
 from fleet.run.runspec import run_spec_from_args
 from fleet.run.scenario import ScenarioError
 from fleet.transport.session import free_tcp_port
 
 GRACE_S = 3.0
+#: a node that does not stop in time: how long to wait for its stack dump (`Child.report_stuck`), s,
+#: and how many lines of its log to print with it
+STACKS_WAIT_S = 1.0
+STACK_LINES = 80
 #: on a stop (SIGINT/SIGTERM of the launcher): how long to wait for the plant to write its result and
 #: exit, s; it normally takes well under a second, but a loaded machine (the suite's busy core) has
 #: taken more than GRACE_S, and the run then ended without its report
@@ -79,6 +83,28 @@ class Child:
             return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
         except OSError:
             return ""
+
+    def report_stuck(self, why: str, *, lines: int = STACK_LINES) -> None:
+        """This node has not stopped in time: ask it for its threads' stacks (`STACKS_SIGNAL`, which
+        every node answers from ``faulthandler``) and print them with its log's tail, so the hang
+        is on record before the node is killed. (A node that has not registered the handler yet
+        ends on the signal: it was about to be killed anyway.)"""
+        try:
+            self.proc.send_signal(STACKS_SIGNAL)
+        except (ProcessLookupError, OSError):
+            return
+        size, deadline = -1, time.monotonic() + STACKS_WAIT_S  # the dump is written at once: until the log stops growing
+        while time.monotonic() < deadline:
+            try:
+                now = self.log_path.stat().st_size
+            except OSError:
+                break
+            if now == size:
+                break
+            size = now
+            time.sleep(0.1)
+        print(f"fleet run: {self.name} {why}; its threads' stacks and the end of its log:\n{self.tail(lines)}",
+              file=sys.stderr, flush=True)
 
 
 #: the nodes' zenoh lease in lockstep, ms. A killed node is still noticed in milliseconds (its socket
@@ -191,6 +217,7 @@ def _stop_all(children: list[Child]) -> None:
         try:
             c.proc.wait(timeout=left)
         except subprocess.TimeoutExpired:
+            c.report_stuck(f"did not stop within {GRACE_S:.0f} s of SIGTERM (killed)")
             try:
                 os.killpg(c.proc.pid, signal.SIGKILL)
             except ProcessLookupError:
@@ -528,8 +555,7 @@ def _launch(args, run, rid: str, hosts, port, endpoint: str, py: list[str], comm
                 try:
                     plant.proc.wait(timeout=PLANT_STOP_S)
                 except subprocess.TimeoutExpired:
-                    print(f"fleet run: the plant did not stop within {PLANT_STOP_S:.0f} s of SIGTERM",
-                          file=sys.stderr)
+                    plant.report_stuck(f"did not stop within {PLANT_STOP_S:.0f} s of SIGTERM")
         elif plant.proc.poll() is not None and plant.proc.returncode != 0:
             print(f"fleet run: the {plant.name} exited with code {plant.proc.returncode}:\n{plant.tail()}",
                   file=sys.stderr)

@@ -37,7 +37,7 @@ from fleet.run.nodeoptions import node_parser
 from fleet.run.runspec import netem_from_args
 from fleet.run.scenario import ScenarioError
 from fleet.transport import keys
-from fleet.transport.nodeutil import StopFlag
+from fleet.transport.nodeutil import StopFlag, dump_stacks_on_signal
 from fleet.transport.session import config_from_args, open_session
 
 __all__ = ["main", "build_parser"]
@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         print("fleet hub: --listen ENDPOINT is required (the agents connect to it)", file=sys.stderr)
         return 2
     stop = StopFlag()
+    dump_stacks_on_signal()  # the launcher asks for the stacks of a node that does not stop
     try:
         run, opts, info = plant_inputs(args)
         spec = netem_from_args(run, args.netem)

@@ -386,10 +386,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.file is None and args.foxglove is None:
         ap.error("give FILE.mcap, --foxglove PORT, or both")
-    from fleet.transport.nodeutil import RUN_INFO_TIMEOUT_S, BackgroundPriority, StopFlag
+    from fleet.transport.nodeutil import RUN_INFO_TIMEOUT_S, BackgroundPriority, StopFlag, dump_stacks_on_signal
     from fleet.run.scenario import ScenarioError, read_scenario_text
 
     stop = StopFlag()
+    dump_stacks_on_signal()  # the launcher asks for the stacks of a node that does not stop
     run = None
     text = None
     try:

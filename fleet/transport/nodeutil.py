@@ -163,6 +163,22 @@ def die_with_parent(sig: int = signal.SIGKILL):
     return preexec
 
 
+#: the signal that makes a node write every thread's Python stack to its log (stderr): the launcher
+#: sends it to a node that has not stopped in time, before it gives up on it, so that the hang is
+#: on record (`dump_stacks_on_signal`)
+STACKS_SIGNAL = signal.SIGUSR1
+
+
+def dump_stacks_on_signal() -> None:
+    """On :data:`STACKS_SIGNAL`, write the Python stack of every thread to stderr (a node's log).
+    ``faulthandler`` writes from its C signal handler without taking the GIL, so a node whose
+    threads are stuck (waiting for the GIL, or in zenoh) still says where. Call it once, early in
+    a node's main."""
+    import faulthandler
+
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)
+
+
 class StopFlag:
     """An event that SIGTERM/SIGINT set, safe however many signals arrive (children started from a
     non-interactive shell ignore SIGINT, so launchers stop nodes with SIGTERM).
