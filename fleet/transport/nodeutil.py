@@ -173,10 +173,16 @@ def dump_stacks_on_signal() -> None:
     """On :data:`STACKS_SIGNAL`, write the Python stack of every thread to stderr (a node's log).
     ``faulthandler`` writes from its C signal handler without taking the GIL, so a node whose
     threads are stuck (waiting for the GIL, or in zenoh) still says where. Call it once, early in
-    a node's main."""
+    a node's main. A stderr that is no file (a node's main called in process with its output
+    captured) gets nothing registered: faulthandler writes to a file descriptor."""
     import faulthandler
+    import io
+    import sys
 
-    faulthandler.register(STACKS_SIGNAL, all_threads=True)
+    try:
+        faulthandler.register(STACKS_SIGNAL, file=sys.stderr, all_threads=True)
+    except (AttributeError, ValueError, io.UnsupportedOperation):
+        pass
 
 
 class StopFlag:
