@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import queue
 import signal
 import subprocess
 import sys
@@ -33,6 +32,7 @@ from pathlib import Path
 from fleet.transport.nodeutil import StopFlag, child_env, die_with_parent
 from fleet.transport.options import pace_value, port_value, positive_seconds, rate_hz
 from fleet.transport.session import free_tcp_port, make_config
+from fleet.transport.wake import Fifo
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "paper.toml"
@@ -84,7 +84,7 @@ class FleetChild:
             argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             bufsize=1, start_new_session=True, cwd=str(ROOT), env=child_env(), preexec_fn=die_with_parent(),
         )
-        self.lines: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self.lines: Fifo[str] = Fifo()  # not queue.SimpleQueue: a Ctrl-C could hang its get (fleet.transport.wake)
         self.err_tail: list[str] = []
         threading.Thread(target=self._out, daemon=True).start()
         threading.Thread(target=self._err, daemon=True).start()
@@ -105,9 +105,8 @@ class FleetChild:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise RuntimeError(f"the fleet was not ready after {timeout:.0f} s")
-            try:
-                line = self.lines.get(timeout=min(0.2, left))
-            except queue.Empty:
+            line = self.lines.get(timeout=min(0.2, left))
+            if line is None:
                 if self.p.poll() is not None:
                     raise RuntimeError(f"the fleet exited with code {self.p.returncode} before it was ready") from None
                 continue

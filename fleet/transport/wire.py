@@ -37,13 +37,14 @@ Decoding never raises: :class:`Decoder` returns ``None`` for anything malformed 
 from __future__ import annotations
 
 import math
-import queue
 import sys
 import threading
 from collections import Counter, deque
 from typing import Annotated, Any, Generic, Literal, TypeVar, Union
 
 import msgspec
+
+from fleet.transport.wake import Fifo, Wake
 
 try:  # zenoh.ZBytes has no buffer protocol: Decoder converts it (zenoh is a dependency anyway)
     from zenoh import ZBytes as _ZBytes
@@ -588,16 +589,17 @@ class CountingInbox:
     pending (or s pass), so a step's taus wake the plant once, not once per agent (it had woken
     2.3 times a step for 4 agents, each wake-up a GIL hand-over in the hub's busiest thread). Use
     the instance as the zenoh handler; the callback appends to a deque and wakes the consumer only
-    when the count is reached (``SimpleQueue`` tokens: never blocks zenoh's thread). A wake-up
-    that comes early (a token left from an earlier take, or a payload the consumer does not count)
-    returns what is there: the consumer checks and takes again, as with `FifoInbox`.
+    when the count is reached (a `fleet.transport.wake.Wake`: never blocks zenoh's thread, and a
+    signal cannot turn the wait into a hang). A wake-up that comes early (one left from an earlier
+    take, or a payload the consumer does not count) returns what is there: the consumer checks and
+    takes again, as with `FifoInbox`.
     """
 
     __slots__ = ("_items", "_wake", "want", "received")
 
     def __init__(self) -> None:
         self._items: deque[tuple[str, bytes]] = deque()
-        self._wake: queue.SimpleQueue[None] = queue.SimpleQueue()
+        self._wake = Wake()
         self.want = 1
         self.received = 0
 
@@ -608,46 +610,38 @@ class CountingInbox:
         self._items.append((key, payload))
         self.received += 1  # approximate under concurrent callbacks; informational only
         if len(self._items) >= self.want:
-            self._wake.put(None)
+            self._wake.set()
 
     def take(self, *, want: int = 1, timeout: float = 0.0) -> list[tuple[str, bytes]]:
         """Everything pending, oldest first, once ``want`` payloads are (or after ``timeout`` s;
         0: at once, without waiting)."""
         self.want = max(1, want)
         if timeout > 0 and len(self._items) < self.want:
-            try:
-                self._wake.get(timeout=timeout)
-            except queue.Empty:
-                pass
+            self._wake.wait(timeout=timeout)
         self.want = 1
-        try:
-            while True:
-                self._wake.get_nowait()
-        except queue.Empty:
-            pass
+        self._wake.clear()
         out = []
-        pop = self._items.popleft
-        try:
-            while True:
-                out.append(pop())
-        except IndexError:
-            pass
+        items = self._items
+        pop = items.popleft
+        while items:
+            out.append(pop())
         return out
 
 
 class FifoInbox:
-    """Every payload in arrival order (an unbounded ``queue.SimpleQueue`` of (key, bytes)).
+    """Every payload in arrival order (an unbounded `fleet.transport.wake.Fifo` of (key, bytes)).
 
     Use for traffic where each message matters (lockstep tx/tau/rx, commands). The callback
-    only enqueues (``SimpleQueue.put`` is thread-safe, reentrant and never blocks, so zenoh's
-    threads are never held up); ``get``/``drain`` are for the node loop. Unbounded: the
-    consumer must keep up (in lockstep the barrier bounds it).
+    only enqueues (``Fifo.put`` is thread-safe and never blocks, so zenoh's threads are never
+    held up); ``get``/``drain`` are for the node loop, and a signal cannot turn ``get``'s timeout
+    into a hang (``queue.SimpleQueue`` can: see `fleet.transport.wake`). Unbounded: the consumer
+    must keep up (in lockstep the barrier bounds it).
     """
 
     __slots__ = ("_q", "received", "shed")
 
     def __init__(self) -> None:
-        self._q: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self._q: Fifo[tuple[str, bytes]] = Fifo()
         self.received = 0
         self.shed = 0  # payloads `drain(limit=...)` dropped, oldest first
 
@@ -660,39 +654,27 @@ class FifoInbox:
 
     def get(self, timeout: float | None = None) -> tuple[str, bytes] | None:
         """Next (key, payload), blocking up to ``timeout`` s (None: forever); None on timeout."""
-        try:
-            return self._q.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        return self._q.get(timeout=timeout)
 
     def get_nowait(self) -> tuple[str, bytes] | None:
-        try:
-            return self._q.get_nowait()
-        except queue.Empty:
-            return None
+        return self._q.get_nowait()
 
     def pending(self) -> int:
         """How many payloads wait (approximate while callbacks put)."""
-        return self._q.qsize()
+        return len(self._q)
 
     def drain(self, *, limit: int | None = None) -> list[tuple[str, bytes]]:
         """Everything pending now, without blocking, oldest first. ``limit``: keep only the newest
         ``limit`` of them and count the others in ``shed`` (a consumer that fell behind sheds its
         oldest backlog, as a full router queue drops, instead of growing without bound)."""
-        out = []
-        get = self._q.get_nowait
-        try:
-            while True:
-                out.append(get())
-        except queue.Empty:
-            pass
+        out = self._q.drain()
         if limit is not None and len(out) > limit:
             self.shed += len(out) - limit
             del out[: len(out) - limit]
         return out
 
     def __len__(self) -> int:
-        return self._q.qsize()
+        return len(self._q)
 
 
 class Inbox:
