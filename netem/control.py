@@ -15,7 +15,7 @@ import time
 from fleet.transport import keys, wire
 from fleet.transport.options import nonneg_int, positive_seconds, run_id
 from fleet.apps.runs import RunLookupError, resolve_args
-from fleet.transport.session import add_zenoh_args, config_from_args, open_session
+from fleet.transport.session import add_zenoh_args, config_from_args, declare_lockstep_publisher, open_session
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -106,7 +106,7 @@ def _talk(args, s, link: str, words: str) -> int:
         return 1
     acks = wire.FifoInbox()
     s.declare_subscriber(keys.netem_ack(run=args.run), acks)
-    pub = s.declare_publisher(keys.netem_config(run=args.run))
+    pub = declare_lockstep_publisher(s, keys.netem_config(run=args.run))  # must arrive, as the viewer's
     version = time.time_ns() // 1000
     deadline = time.monotonic() + args.timeout
     while not pub.matching_status.matching and time.monotonic() < deadline:

@@ -27,7 +27,7 @@ from fleet.transport.nodeutil import LiveSet, StopFlag, dump_stacks_on_signal, l
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.run.runspec import netem_from_args, run_spec_from_args
 from fleet.run.scenario import ScenarioError, link_schedule
-from fleet.transport.session import config_from_args, declare_lockstep_publisher, open_session
+from fleet.transport.session import CONTROL_PRIORITY, config_from_args, declare_lockstep_publisher, open_session
 from netem.spec import SpecError, format_link_spec
 
 STATS_PERIOD_S = 0.2
@@ -92,7 +92,10 @@ class NetemNode:
         self.excluded: dict[int, list[list]] = {}
         self.rx_pubs = [declare_lockstep_publisher(session, keys.pose_rx(run=self.rid, vessel=i + 1)) for i in range(self.n)]
         self.stats_pub = session.declare_publisher(keys.link_stats(run=self.rid))
-        self.ack_pub = session.declare_publisher(keys.netem_ack(run=self.rid))
+        # an ack is rare and awaited (the viewer's status, `fleet netem set`): never dropped, and queued
+        # apart from the streams of states and stats (a default put was lost under load when a slow
+        # viewer's queue was full: the viewer said "waiting for netem..." with the cut applied)
+        self.ack_pub = declare_lockstep_publisher(session, keys.netem_ack(run=self.rid), priority=CONTROL_PRIORITY)
         # lockstep: each agent's last PoseBundle, (step, payload), sent again when that agent repeats
         # its pose of that step (its bundle was lost: plant.node.RESEND_S)
         self.sent_bundles: dict[int, tuple[int, bytes]] = {}

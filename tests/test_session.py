@@ -17,6 +17,7 @@ import textwrap
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -36,6 +37,7 @@ from fleet.transport.session import (
 )
 
 PY = sys.executable
+ROOT = Path(__file__).resolve().parents[1]
 NONLOCAL = ["tcp/192.0.2.1:7447", "tcp/[2001:db8::1]:7447", "tcp/example.com:7447", "udp/10.0.0.1:9"]
 
 
@@ -586,3 +588,28 @@ def test_one_link_runtime_is_what_zenoh_parses():
     default, one = pools(None), pools(ONE_LINK_RUNTIME)
     assert any(n.startswith("app-") for n in default) and not any(n.startswith("app-") for n in one), (default, one)
     assert len(one) == len(default) - 2, (default, one)
+
+
+def test_netem_acks_are_never_dropped_and_queue_apart_from_the_streams(router):
+    """The netem node's ack of a link edit is awaited (the viewer's status line, `fleet netem set`):
+    published reliable and blocking, at `CONTROL_PRIORITY` (above the 100 Hz DATA streams). With a
+    default put one was lost under load (a CI run: the viewer said "waiting for netem..." with the
+    cut applied)."""
+    from fleet.run.nodeoptions import NodeOptions, node_parser
+    from fleet.run.runspec import netem_from_args, run_spec_from_args
+    from fleet.transport.nodeutil import StopFlag
+    from fleet.transport.session import CONTROL_PRIORITY
+    from netem.node import NetemNode
+
+    _, endpoint = router
+    args = node_parser("fleet netem", "").parse_args(
+        [str(ROOT / "scenarios" / "paper.toml"), "--run", "acks", "--connect", endpoint])
+    run = run_spec_from_args(args)
+    with client(endpoint) as s:
+        node = NetemNode(s, run, NodeOptions.from_args(args), StopFlag(install=False), netem_from_args(run, args.netem))
+        pub = node.ack_pub
+        assert pub.congestion_control == zenoh.CongestionControl.BLOCK
+        assert pub.reliability == zenoh.Reliability.RELIABLE
+        assert pub.priority == CONTROL_PRIORITY and CONTROL_PRIORITY != zenoh.Priority.DATA
+        # the streams it shares a link with stay at zenoh's default DATA priority
+        assert node.stats_pub.priority == zenoh.Priority.DATA

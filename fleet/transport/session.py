@@ -583,6 +583,12 @@ class ChannelInbox:
             self._session.put(self._key, b"", attachment=self.WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
 
+#: zenoh priority of rare, awaited answers (the netem node's acks): a queue of their own on every link,
+#: above the DATA of the 100 Hz streams (states, poses, stats), so a full stream queue neither drops
+#: nor holds them
+CONTROL_PRIORITY = zenoh.Priority.DATA_HIGH
+
+
 def declare_lockstep_publisher(
     session: Any, key: str, *, express: bool = True, priority: zenoh.Priority | None = None
 ) -> zenoh.Publisher:
