@@ -93,8 +93,8 @@ class NetemNode:
         self.rx_pubs = [declare_lockstep_publisher(session, keys.pose_rx(run=self.rid, vessel=i + 1)) for i in range(self.n)]
         self.stats_pub = session.declare_publisher(keys.link_stats(run=self.rid))
         # an ack is rare and awaited (the viewer's status, `fleet netem set`): never dropped, and queued
-        # apart from the streams of states and stats (a default put was lost under load when a slow
-        # viewer's queue was full: the viewer said "waiting for netem..." with the cut applied)
+        # apart from the streams of states and stats (with a default put, very likely dropped under load
+        # by a slow viewer's full queue, a CI run's viewer said "waiting for netem..." with the cut applied)
         self.ack_pub = declare_lockstep_publisher(session, keys.netem_ack(run=self.rid), priority=CONTROL_PRIORITY)
         # lockstep: each agent's last PoseBundle, (step, payload), sent again when that agent repeats
         # its pose of that step (its bundle was lost: plant.node.RESEND_S)

@@ -108,7 +108,7 @@ class FleetChild:
             line = self.lines.get(timeout=min(0.2, left))
             if line is None:
                 if self.p.poll() is not None:
-                    raise RuntimeError(f"the fleet exited with code {self.p.returncode} before it was ready") from None
+                    raise RuntimeError(f"the fleet exited with code {self.p.returncode} before it was ready")
                 continue
             if line.startswith("fleet ready"):
                 return line

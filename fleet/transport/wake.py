@@ -4,9 +4,9 @@ CPython 3.11's ``queue.SimpleQueue.get(timeout=...)`` blocks forever when a sign
 wait and the Python handler returns after the deadline: it recomputes the time left without
 clamping it, and its lock call reads a negative timeout as "no timeout" (reproduced here: a 50 ms
 get with a 100 ms handler returned only when a put came 3 s later). A node's main loop spends most
-of its time in such a wait, and the SIGTERM that stops the node is such a signal: about one
-realtime plant in 40 under load hung there until the launcher killed it 23 s later, so the run
-wrote no result (its stop flag was set; the loop never came back to look at it).
+of its time in such a wait, and the SIGTERM that stops the node is such a signal: in 4 of 115 stops
+of a realtime fleet under load the plant hung there until the launcher killed it 23 s later, so the
+run wrote no result (its stop flag was set; the loop never came back to look at it).
 
 ``threading.Lock.acquire(timeout=...)`` recomputes its timeout after a signal's handler and takes
 a past deadline as a timeout, so both classes here wait on a plain lock used as a binary semaphore.
