@@ -593,8 +593,8 @@ def test_one_link_runtime_is_what_zenoh_parses():
 def test_netem_acks_are_never_dropped_and_queue_apart_from_the_streams(router):
     """The netem node's ack of a link edit is awaited (the viewer's status line, `fleet netem set`):
     published reliable and blocking, at `CONTROL_PRIORITY` (above the 100 Hz DATA streams). With a
-    default put one was lost under load (a CI run: the viewer said "waiting for netem..." with the
-    cut applied)."""
+    default put one was very likely dropped under load (a CI run: the viewer said "waiting for
+    netem..." with the cut applied)."""
     from fleet.run.nodeoptions import NodeOptions, node_parser
     from fleet.run.runspec import netem_from_args, run_spec_from_args
     from fleet.transport.nodeutil import StopFlag
