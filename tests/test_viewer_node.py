@@ -18,6 +18,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "browser"))
 import fleetproc as fp  # noqa: E402
+from helpers_proc import wait_until  # noqa: E402
 
 from fleet.transport import wire  # noqa: E402
 from fleet.run.scenario import load_scenario  # noqa: E402
@@ -238,3 +239,58 @@ def test_viewer_cli_exits_cleanly_on_sigterm(fleet):
         assert time.monotonic() - t0 < 10
     finally:
         v.stop()
+
+
+def test_the_states_follow_the_audience(fleet):
+    """Issue 14: the viewer hears the vessels' 100 Hz states only while a browser watches. A probe
+    publisher on a state key (another session) sees a matching subscriber while the scene is built
+    and a client is connected, none once no client has been connected for UNWATCHED_AFTER_S (so a
+    hub's plant stops even encoding them), and one again when a client connects. The client is a
+    real websocket connection to the viewer's viser server that does what a viser page does to
+    count as connected: it offers the page's subprotocol and sends its camera (viser's own message
+    class). Right after the states come back the vessels are not 'silent' for want of them."""
+    import threading
+
+    import msgspec
+    import viser
+    from viser._messages import ViewerCameraMessage
+    from websockets.sync.client import connect
+
+    from fleet.transport import keys
+    from fleet.transport.session import free_tcp_port
+    from viewer.app import UNWATCHED_AFTER_S, start_viser
+
+    ep, _ = fleet
+    server = start_viser("127.0.0.1", free_tcp_port())
+    stop = threading.Event()
+    with open_session(make_config(mode="client", connect=[ep])) as s, \
+            open_session(make_config(mode="client", connect=[ep])) as probe:
+        node = ViewerNode(s, run=RUN, scenario=load_scenario(fp.PAPER), reference="slots", server=server, rate_hz=20)
+        pub = probe.declare_publisher(keys.plant_state(run=RUN, vessel=7))  # (no such vessel: nothing shown)
+        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        th.start()
+        try:
+            wait_until(lambda: pub.matching_status.matching, timeout=20, what="the viewer's state subscription")
+            t0 = time.monotonic()
+            wait_until(lambda: not pub.matching_status.matching, timeout=60, what="no state subscription unwatched")
+            assert time.monotonic() - t0 >= UNWATCHED_AFTER_S - 0.5  # (the probe saw it declared before t0)
+            assert node.scene is not None
+            # unheard for longer than silent_after_s: the vessels' newest states are that old now
+            wait_until(lambda: node.vessel_status(1) == "silent", timeout=30, what="stale states unwatched")
+            with connect(f"ws://127.0.0.1:{server.get_port()}", subprotocols=[f"viser-v{viser.__version__}"],
+                         open_timeout=30) as ws:
+                camera = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.01,
+                                             far=1000.0, image_height=480, image_width=640, look_at=(0.0, 0.0, 0.0),
+                                             up_direction=(0.0, 0.0, 1.0))
+                ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+                wait_until(lambda: server.get_clients(), timeout=30, what="the viser client")
+                wait_until(lambda: pub.matching_status.matching, timeout=30, what="the states watched again")
+                assert all(node.vessel_status(i) != "silent" for i in range(1, 5)), \
+                    [node.vessel_status(i) for i in range(1, 5)]
+                wait_until(lambda: all(node.vessel_status(i) == "ok" for i in range(1, 5)), timeout=30,
+                           what="the fake fleet's vessels ok")
+            wait_until(lambda: not pub.matching_status.matching, timeout=60, what="unsubscribed again")
+        finally:
+            stop.set()
+            th.join(timeout=30)
+            server.stop()

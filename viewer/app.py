@@ -64,6 +64,9 @@ TELEMETRY_HZ = 20.0
 MAX_DOWNSAMPLED_VESSELS = 64
 #: s the plant has to answer the viewer's start-up query for the run's newest Formation
 FORMATION_FETCH_S = 2.0
+#: s without a browser after which the viewer stops subscribing to the vessels' states (a page
+#: reload does not churn the subscription)
+UNWATCHED_AFTER_S = 2.0
 
 
 def ingress_downsampling(run: str, *, n: int = MAX_DOWNSAMPLED_VESSELS) -> list[dict]:
@@ -119,6 +122,8 @@ class ViewerNode(FleetState):
         self.gui = None
         self._plots = None
         self._tick = 0
+        self._state_sub: Any = None  # the vessels' states, subscribed while someone watches (_audience)
+        self._unwatched_since: float | None = None  # clock s since when no browser has been connected
         if session is not None:
             self._declare()
 
@@ -126,8 +131,8 @@ class ViewerNode(FleetState):
 
     def _declare(self) -> None:
         s, r = self.session, self.rid
-        for leaf in ("state", "telemetry"):
-            s.declare_subscriber(keys.all_vessels(run=r, leaf=leaf), self._latest)
+        self._watch_states(True)
+        s.declare_subscriber(keys.all_vessels(run=r, leaf="telemetry"), self._latest)
         s.declare_subscriber(keys.clock(run=r), self._latest)
         s.declare_subscriber(keys.link_stats(run=r), self._latest)
         s.declare_subscriber(keys.formation(run=r), self._fifo)
@@ -154,6 +159,37 @@ class ViewerNode(FleetState):
                   timeout=FORMATION_FETCH_S)
         except Exception as exc:  # noqa: BLE001 - no answer: the next Formation message will tell
             print(f"fleet viewer: could not ask for the run's formation ({exc})", file=sys.stderr)
+
+    def _watch_states(self, on: bool) -> None:
+        """Subscribe to the vessels' states (``on``) or stop. While no subscriber matches, the plant
+        does not even encode them (`plant.node.PlantNode.publish_states`), so an unwatched viewer
+        costs the fleet nothing for the 100 Hz streams its ingress downsampling would drop."""
+        if on == (self._state_sub is not None):
+            return
+        if on:
+            self.states_resumed()  # the vessels are not silent for the time the first states take
+            self._state_sub = self.session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="state"), self._latest)
+            if self.scene is not None:
+                self.scene.reset_trails()  # no line drawn across the time no one watched
+        else:
+            self._state_sub.undeclare()
+            self._state_sub = None
+
+    def _audience(self, watched: bool) -> None:
+        """(loop thread) The states follow the audience: subscribed while a browser is connected, and
+        until UNWATCHED_AFTER_S s after the last one left; always while the scene is not built (the
+        states may be what shows the fleet's vessels)."""
+        if self.session is None:
+            return
+        if watched or self.scene is None:
+            self._unwatched_since = None
+            self._watch_states(True)
+            return
+        now = self.now()
+        if self._unwatched_since is None:
+            self._unwatched_since = now
+        elif now - self._unwatched_since >= UNWATCHED_AFTER_S:
+            self._watch_states(False)
 
     def _put(self, name: str, msg: wire.Msg) -> None:
         pub = self._pubs.get(name)
@@ -304,10 +340,13 @@ class ViewerNode(FleetState):
         self._ensure_views()
         if self.scene is None:
             return
-        fr = self.frame()
-        if not self.server.get_clients():  # nobody watching: keep the history, send nothing
-            self.scene.collect(fr)
+        watched = bool(self.server.get_clients())
+        self._audience(watched)
+        if not watched:  # nobody watching: send nothing; the trails go on while the states come
+            if self._state_sub is not None:
+                self.scene.collect(self.frame())
             return
+        fr = self.frame()
         self.scene.update(fr)
         if self._tick % 2 == 0:
             self.scene.follow_camera(list(self.server.get_clients().values()), fr.eta)

@@ -175,6 +175,7 @@ class FleetState:
         self._max_version_seen = 0
         self.trajectory = None
         self.vessels: dict[int, _Vessel] = {}
+        self._states_from = -math.inf  # clock s the states were last (re)subscribed (states_resumed)
         if scenario is not None:
             self._set_graph(scenario.adjacency)
             self.delta = np.array(scenario.delta, dtype=float)
@@ -383,6 +384,12 @@ class FleetState:
 
     # ------------------------------------------------------------------ derived views
 
+    def states_resumed(self) -> None:
+        """The vessels' states are (again) subscribed from now: a vessel is silent only if none comes
+        within ``silent_after_s`` of now (the viewer hears no states while no one watches)."""
+        with self._lock:
+            self._states_from = self.now()
+
     def vessel_status(self, i: int) -> str:
         """ "ok", "silent" (nothing for > 1 s), "dead" (liveliness token gone) or "unknown"."""
         with self._lock:
@@ -395,7 +402,7 @@ class FleetState:
                 return "dead"
             if v is None or (v.wall == -math.inf and v.tel is None):
                 return "unknown"
-            last = v.wall
+            last = max(v.wall, self._states_from)
             if now - last > self.silent_after_s:
                 return "silent"
             if v.tel is not None and now - v.tel_wall > self.silent_after_s:
