@@ -31,6 +31,9 @@ from fleet.transport.session import CONTROL_PRIORITY, config_from_args, declare_
 from netem.spec import SpecError, format_link_spec
 
 STATS_PERIOD_S = 0.2
+#: realtime: s the loop sleeps at most while no delivery is due (a stop, a config, the link stats
+#: wait that long at most); poses and hand-overs wake it as they come
+IDLE_WAIT_S = 0.05
 #: lockstep: how long the node waits for the plant's states of a step before using the last known positions
 STATE_WAIT_S = 5.0
 
@@ -383,7 +386,7 @@ class NetemNode:
         while not self.stop:
             nxt = self.bus.next_arrival()
             now = time.monotonic() - t0
-            timeout = 0.01 if nxt is None else min(0.01, max(0.0, nxt - now))
+            timeout = IDLE_WAIT_S if nxt is None else min(IDLE_WAIT_S, max(0.0, nxt - now))
             item = self.tx_in.get(timeout=timeout)
             items = ([item] if item is not None else []) + self.tx_in.drain(limit=INGRESS_LIMIT)
             if len(items) > INGRESS_LIMIT:  # (the one taken before the drain)

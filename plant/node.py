@@ -44,6 +44,9 @@ from plant.vectors import DISTURBANCE
 RESEND_S = 1.0
 #: realtime: control periods the plant waits past its tick for a live agent's tau of the step
 REALTIME_GRACE = 5.0
+#: a `CountingInbox.take` count never reached: the wait lasts its timeout (realtime, before the tick:
+#: 4 taus a step had woken the hub's main thread up to 4 times for nothing)
+UNTIL_TIMEOUT = sys.maxsize
 
 
 class PlantNode:
@@ -368,11 +371,11 @@ class PlantNode:
                 if time.perf_counter() - next_tick > h:  # overrun: slip instead of bursting to catch up
                     self.overruns += 1
                     next_tick = time.perf_counter()
-                while not self.stop:
+                while not self.stop:  # (the taus are used at the tick: none wakes the loop before it)
                     left = next_tick - time.perf_counter()
                     if left <= 0:
                         break
-                    self._drain(timeout=min(left, 0.05))
+                    self._drain(timeout=min(left, 0.05), want=UNTIL_TIMEOUT)
                 self._drain(timeout=0.0)  # a late tick still takes the tau that has arrived
                 # the controller tolerates no input delay (a tau applied one sample late diverges the
                 # paper's case within 0.2 s), so wait up to REALTIME_GRACE periods for a live agent's

@@ -242,10 +242,11 @@ def test_viewer_cli_exits_cleanly_on_sigterm(fleet):
 
 
 def test_the_states_follow_the_audience(fleet):
-    """Issue 14: the viewer hears the vessels' 100 Hz states only while a browser watches. A probe
-    publisher on a state key (another session) sees a matching subscriber while the scene is built
-    and a client is connected, none once no client has been connected for UNWATCHED_AFTER_S (so a
-    hub's plant stops even encoding them), and one again when a client connects. The client is a
+    """Issue 14: the viewer hears the vessels' 100 Hz states and their telemetry only while a browser
+    watches. Probe publishers on a state and a telemetry key (another session) see a matching
+    subscriber while the scene is built and a client is connected, none once no client has been
+    connected for UNWATCHED_AFTER_S (so a hub's plant stops even encoding the states), and one again
+    when a client connects. The client is a
     real websocket connection to the viewer's viser server that does what a viser page does to
     count as connected: it offers the page's subprotocol and sends its camera (viser's own message
     class). Right after the states come back the vessels are not 'silent' for want of them."""
@@ -266,13 +267,18 @@ def test_the_states_follow_the_audience(fleet):
     with open_session(make_config(mode="client", connect=[ep])) as s, \
             open_session(make_config(mode="client", connect=[ep])) as probe:
         node = ViewerNode(s, run=RUN, scenario=load_scenario(fp.PAPER), reference="slots", server=server, rate_hz=20)
-        pub = probe.declare_publisher(keys.plant_state(run=RUN, vessel=7))  # (no such vessel: nothing shown)
+        pubs = [probe.declare_publisher(key(run=RUN, vessel=7))  # (no such vessel: nothing shown)
+                for key in (keys.plant_state, keys.telemetry)]
+
+        def heard() -> list[bool]:
+            return [p.matching_status.matching for p in pubs]
+
         th = threading.Thread(target=node.run, args=(stop,), daemon=True)
         th.start()
         try:
-            wait_until(lambda: pub.matching_status.matching, timeout=20, what="the viewer's state subscription")
+            wait_until(lambda: all(heard()), timeout=20, what="the viewer's subscriptions")
             t0 = time.monotonic()
-            wait_until(lambda: not pub.matching_status.matching, timeout=60, what="no state subscription unwatched")
+            wait_until(lambda: not any(heard()), timeout=60, what="no subscription unwatched")
             assert time.monotonic() - t0 >= UNWATCHED_AFTER_S - 0.5  # (the probe saw it declared before t0)
             assert node.scene is not None
             # unheard for longer than silent_after_s: the vessels' newest states are that old now
@@ -284,12 +290,12 @@ def test_the_states_follow_the_audience(fleet):
                                              up_direction=(0.0, 0.0, 1.0))
                 ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
                 wait_until(lambda: server.get_clients(), timeout=30, what="the viser client")
-                wait_until(lambda: pub.matching_status.matching, timeout=30, what="the states watched again")
+                wait_until(lambda: all(heard()), timeout=30, what="the streams watched again")
                 assert all(node.vessel_status(i) != "silent" for i in range(1, 5)), \
                     [node.vessel_status(i) for i in range(1, 5)]
                 wait_until(lambda: all(node.vessel_status(i) == "ok" for i in range(1, 5)), timeout=30,
                            what="the fake fleet's vessels ok")
-            wait_until(lambda: not pub.matching_status.matching, timeout=60, what="unsubscribed again")
+            wait_until(lambda: not any(heard()), timeout=60, what="unsubscribed again")
         finally:
             stop.set()
             th.join(timeout=30)

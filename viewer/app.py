@@ -64,8 +64,8 @@ TELEMETRY_HZ = 20.0
 MAX_DOWNSAMPLED_VESSELS = 64
 #: s the plant has to answer the viewer's start-up query for the run's newest Formation
 FORMATION_FETCH_S = 2.0
-#: s without a browser after which the viewer stops subscribing to the vessels' states (a page
-#: reload does not churn the subscription)
+#: s without a browser after which the viewer stops subscribing to the vessels' states and
+#: telemetry (a page reload does not churn the subscriptions)
 UNWATCHED_AFTER_S = 2.0
 
 
@@ -122,7 +122,7 @@ class ViewerNode(FleetState):
         self.gui = None
         self._plots = None
         self._tick = 0
-        self._state_sub: Any = None  # the vessels' states, subscribed while someone watches (_audience)
+        self._state_subs: list[Any] = []  # the vessels' states and telemetry, while someone watches (_audience)
         self._unwatched_since: float | None = None  # clock s since when no browser has been connected
         if session is not None:
             self._declare()
@@ -132,7 +132,6 @@ class ViewerNode(FleetState):
     def _declare(self) -> None:
         s, r = self.session, self.rid
         self._watch_states(True)
-        s.declare_subscriber(keys.all_vessels(run=r, leaf="telemetry"), self._latest)
         s.declare_subscriber(keys.clock(run=r), self._latest)
         s.declare_subscriber(keys.link_stats(run=r), self._latest)
         s.declare_subscriber(keys.formation(run=r), self._fifo)
@@ -161,24 +160,27 @@ class ViewerNode(FleetState):
             print(f"fleet viewer: could not ask for the run's formation ({exc})", file=sys.stderr)
 
     def _watch_states(self, on: bool) -> None:
-        """Subscribe to the vessels' states (``on``) or stop. While no subscriber matches, the plant
-        does not even encode them (`plant.node.PlantNode.publish_states`), so an unwatched viewer
-        costs the fleet nothing for the 100 Hz streams its ingress downsampling would drop."""
-        if on == (self._state_sub is not None):
+        """Subscribe to the vessels' states and telemetry (``on``) or stop. While no subscriber
+        matches, a hub's plant does not even encode the states (`plant.node.PlantNode.publish_states`),
+        so an unwatched viewer costs the fleet nothing for the 100 Hz streams its ingress
+        downsampling would drop, and nothing of its own for either stream."""
+        if on == bool(self._state_subs):
             return
         if on:
-            self.states_resumed()  # the vessels are not silent for the time the first states take
-            self._state_sub = self.session.declare_subscriber(keys.all_vessels(run=self.rid, leaf="state"), self._latest)
+            self.states_resumed()  # the vessels are not silent for the time the first samples take
+            self._state_subs = [self.session.declare_subscriber(keys.all_vessels(run=self.rid, leaf=leaf), self._latest)
+                                for leaf in ("state", "telemetry")]
             if self.scene is not None:
                 self.scene.reset_trails()  # no line drawn across the time no one watched
         else:
-            self._state_sub.undeclare()
-            self._state_sub = None
+            for sub in self._state_subs:
+                sub.undeclare()
+            self._state_subs = []
 
     def _audience(self, watched: bool) -> None:
-        """(loop thread) The states follow the audience: subscribed while a browser is connected, and
-        until UNWATCHED_AFTER_S s after the last one left; always while the scene is not built (the
-        states may be what shows the fleet's vessels)."""
+        """(loop thread) The states and telemetry follow the audience: subscribed while a browser is
+        connected, and until UNWATCHED_AFTER_S s after the last one left; always while the scene is
+        not built (the states may be what shows the fleet's vessels)."""
         if self.session is None:
             return
         if watched or self.scene is None:
@@ -343,7 +345,7 @@ class ViewerNode(FleetState):
         watched = bool(self.server.get_clients())
         self._audience(watched)
         if not watched:  # nobody watching: send nothing; the trails go on while the states come
-            if self._state_sub is not None:
+            if self._state_subs:
                 self.scene.collect(self.frame())
             return
         fr = self.frame()

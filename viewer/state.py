@@ -175,7 +175,7 @@ class FleetState:
         self._max_version_seen = 0
         self.trajectory = None
         self.vessels: dict[int, _Vessel] = {}
-        self._states_from = -math.inf  # clock s the states were last (re)subscribed (states_resumed)
+        self._states_from = -math.inf  # clock s the states and telemetry were last (re)subscribed (states_resumed)
         if scenario is not None:
             self._set_graph(scenario.adjacency)
             self.delta = np.array(scenario.delta, dtype=float)
@@ -385,8 +385,8 @@ class FleetState:
     # ------------------------------------------------------------------ derived views
 
     def states_resumed(self) -> None:
-        """The vessels' states are (again) subscribed from now: a vessel is silent only if none comes
-        within ``silent_after_s`` of now (the viewer hears no states while no one watches)."""
+        """The vessels' states and telemetry are (again) subscribed from now: a vessel is silent only
+        if none comes within ``silent_after_s`` of now (the viewer hears neither while no one watches)."""
         with self._lock:
             self._states_from = self.now()
 
@@ -405,7 +405,7 @@ class FleetState:
             last = max(v.wall, self._states_from)
             if now - last > self.silent_after_s:
                 return "silent"
-            if v.tel is not None and now - v.tel_wall > self.silent_after_s:
+            if v.tel is not None and now - max(v.tel_wall, self._states_from) > self.silent_after_s:
                 return "silent"
             return "ok"
 
@@ -418,7 +418,7 @@ class FleetState:
             out = []
             for i in range(1, self.n + 1):
                 v = self.vessels.get(i)
-                fresh = v is not None and v.tel is not None and now - v.tel_wall <= self.silent_after_s
+                fresh = v is not None and v.tel is not None and now - max(v.tel_wall, self._states_from) <= self.silent_after_s
                 if (i in tokens) if seen_tokens else fresh:
                     out.append(i)
             return out
