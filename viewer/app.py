@@ -7,7 +7,9 @@ The viewer is just another subscriber: it never slows the fleet. Its session dow
 per-vessel state and telemetry at ingress (zenoh ``downsampling`` rules, one per key: a wildcard
 rule would share one budget between all vessels), so the Python callbacks run ~30 times a second
 per vessel whatever the plant's rate, and those callbacks only copy bytes into inboxes. Decoding,
-state and drawing happen in the update loop (:meth:`ViewerNode.run`), which owns the scene.
+state and drawing happen in the update loop (:meth:`ViewerNode.run`), which owns the scene. With a
+web server and no browser connected for ``UNWATCHED_AFTER_S``, the viewer stops subscribing to the
+states and telemetry (the plant then does not even encode the states) until a page connects.
 
 :class:`ViewerNode` is the wiring around the pure state model (`viewer.state.FleetState`: what the
 viewer knows of the fleet and the requests it builds, no zenoh, viser or clock of its own). Its

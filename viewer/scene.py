@@ -362,7 +362,7 @@ class FleetScene:
 
     def collect(self, frame: SceneFrame) -> None:
         """Keep the frame's history (trails, sim-time sampled; a time going back clears them)
-        without drawing: the viewer calls this when no browser is connected."""
+        without drawing: the viewer calls this while no browser is connected and the states still come."""
         eta = np.asarray(frame.eta, dtype=float)
         known = np.all(np.isfinite(eta), axis=1)
         if self._last_t is not None and frame.t + 1e-9 < self._last_t:
