@@ -177,3 +177,45 @@ def test_plant_buttons(fake_setup, open_page):
     vp.click("Apply disturbance", done=command("set_disturbance", {"enabled": True, "amplitude": 80.0}))
     fake.wait_event(lambda e: e.get("event") == "command" and e["name"] == "set_disturbance"
                     and e["args"] == {"enabled": True, "amplitude": 80.0}, timeout=vp.patience_s)
+
+
+def test_a_page_opened_while_unwatched_brings_the_streams_back(fake_setup, open_page):
+    """Issue 14: a `fleet viewer` with no page connected for UNWATCHED_AFTER_S stops subscribing to
+    the vessels' states and telemetry (probe publishers on those keys, in a session of the test's
+    own, see no subscriber); a page that connects then brings them back (the probes see the
+    viewer's subscribers again), and once the fleet's clock on the page has run two silence
+    timeouts past that moment, every agent's row still says 'ok': what the page shows is fed by
+    samples that came after the page did, not by the grace the viewer gives a resumed stream."""
+    import re
+
+    from helpers_proc import wait_until, zenoh_client
+
+    from fleet.transport import keys
+    from viewer.state import SILENT_AFTER_S
+
+    ep, run, _, url = fake_setup
+    with zenoh_client(ep) as s:
+        pubs = [s.declare_publisher(key(run=run, vessel=9)) for key in (keys.plant_state, keys.telemetry)]
+
+        def heard() -> list[bool]:
+            return [p.matching_status.matching for p in pubs]
+
+        # (an earlier test's page may have just closed: UNWATCHED_AFTER_S, then the undeclaration)
+        wait_until(lambda: not any(heard()), timeout=120, what="the viewer to stop subscribing while unwatched")
+        vp = open_page(url)
+        vp.wait_until(lambda: all(heard()), "the viewer's state and telemetry subscriptions back")
+        clock = re.compile(r"t = ([0-9.]+) s")
+
+        def page_t() -> float | None:
+            loc = vp.page.get_by_text(clock)
+            if not loc.count():
+                return None
+            m = clock.search(loc.first.inner_text())
+            return float(m.group(1)) if m else None
+
+        t0 = vp.wait_until(page_t, "the fleet's clock on the page")
+        vp.wait_until(lambda: (page_t() or 0.0) >= t0 + 2 * SILENT_AFTER_S, "the fleet's clock past the grace")
+        vp.text_visible(r"mode realtime")
+        assert not vp.has_text(re.compile(r"\bsilent\b")), "an agent shown silent: its samples did not come back"
+        ok_cells = vp.page.get_by_text(re.compile(r"^\s*ok\s*$"))  # (the state column of the agents' table)
+        assert ok_cells.count() == 4, [ok_cells.nth(k).inner_text() for k in range(ok_cells.count())]
