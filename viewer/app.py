@@ -180,12 +180,12 @@ class ViewerNode(FleetState):
             self._state_subs = []
 
     def _audience(self, watched: bool) -> None:
-        """(loop thread) The states and telemetry follow the audience: subscribed while a browser is
-        connected, and until UNWATCHED_AFTER_S s after the last one left; always while the scene is
-        not built (the states may be what shows the fleet's vessels)."""
+        """(loop thread, once the scene is built: until then the states may be what shows the fleet's
+        vessels, so they stay subscribed) The states and telemetry follow the audience: subscribed
+        while a browser is connected, and until UNWATCHED_AFTER_S s after the last one left."""
         if self.session is None:
             return
-        if watched or self.scene is None:
+        if watched:
             self._unwatched_since = None
             self._watch_states(True)
             return
