@@ -46,6 +46,27 @@ def paper_run(paper_scenario):
     return get
 
 
+# ---------------------------------------------------------------------- signal handlers
+#: the signals a node's `StopFlag` takes over
+STOP_SIGNALS = ("SIGTERM", "SIGINT")
+
+
+@pytest.fixture(autouse=True)
+def _signal_handlers_as_found():
+    """Put back pytest's SIGTERM and SIGINT handlers after each test. A test that runs a node's
+    main in-process (``fleet.apps.cli.main(["plant", ...])``) installs that node's StopFlag handlers
+    in pytest's own process, and they stay. A SIGTERM to the suite then only set a flag no one reads:
+    the suite went on to its next test."""
+    import signal
+
+    saved = {name: signal.getsignal(getattr(signal, name)) for name in STOP_SIGNALS}
+    yield
+    for name, handler in saved.items():
+        sig = getattr(signal, name)
+        if signal.getsignal(sig) is not handler:
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+
+
 # ---------------------------------------------------------------------- honest skips
 #: FLEET_MAX_SKIPS=N (set by scripts/test): the session fails when more than N tests skipped, so
 #: a machine that silently skips what it cannot run (no chromium, no CPU, no namespaces) cannot
