@@ -51,8 +51,6 @@ def timed(work, *, period_s: float, calls: int) -> tuple[float, float]:
 def agent_control():
     """A callable running one control sample of agent 2 of the paper's scenario (realtime, hub), and
     the session to close."""
-    import numpy as np  # noqa: F401  (numba and numpy loaded before the timing)
-
     import agents.node as an
     from fleet.run.nodeoptions import NodeOptions
     from fleet.run.runspec import run_spec_from_args
@@ -68,7 +66,7 @@ def agent_control():
     run = run_spec_from_args(args)
     cm = open_session(make_config(mode="router", listen=["tcp/127.0.0.1:0"]))
     session = cm.__enter__()
-    node = an.AgentNode(session, run, NodeOptions.from_args(args), StopFlag())
+    node = an.AgentNode(session, run, NodeOptions.from_args(args), StopFlag(install=False))  # (Ctrl-C stays Python's)
     node.warm_up()
     st = wire.VesselState(vessel=2, step=5, t=0.05, eta=(0.0,) * 6, nu=(0.0,) * 6,
                           eta_meas=tuple(run.scenario.eta0[1].tolist()), nu_meas=tuple(run.scenario.nu0[1].tolist()),

@@ -47,10 +47,6 @@ def paper_run(paper_scenario):
 
 
 # ---------------------------------------------------------------------- signal handlers
-#: the signals a node's `StopFlag` takes over
-STOP_SIGNALS = ("SIGTERM", "SIGINT")
-
-
 @pytest.fixture(autouse=True)
 def _signal_handlers_as_found():
     """Put back pytest's SIGTERM and SIGINT handlers after each test. A test that runs a node's
@@ -59,12 +55,10 @@ def _signal_handlers_as_found():
     the suite went on to its next test."""
     import signal
 
-    saved = {name: signal.getsignal(getattr(signal, name)) for name in STOP_SIGNALS}
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}  # (a StopFlag's signals)
     yield
-    for name, handler in saved.items():
-        sig = getattr(signal, name)
-        if signal.getsignal(sig) is not handler:
-            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+    for sig, handler in saved.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
 
 # ---------------------------------------------------------------------- honest skips
