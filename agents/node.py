@@ -45,6 +45,13 @@ FRESH_WAIT = 0.4
 #: than two updates a second
 TIMING_REFRESH_S = 0.5
 
+#: s of wall time between two telemetry messages on the ``report`` key (the launcher's status line
+#: and its ``--json`` figures), whoever listens, plus one at the run's last step. The telemetry key
+#: carries the same message at ``--telemetry-hz``, but only while a subscriber matches (a watched
+#: viewer, a recorder): in a demo no one watches, it was 80 messages a second built and sent for the
+#: launcher alone, which reads each agent's newest at 20 Hz
+REPORT_PERIOD_S = 0.5
+
 #: at start: how long to wait for the plant's reply with the run's newest Formation, s (it answers in
 #: milliseconds; with no plant up yet, or no Formation, the query ends at once with no reply)
 FORMATION_FETCH_S = 5.0
@@ -109,6 +116,10 @@ class AgentNode:
         self.tx_pub = declare_lockstep_publisher(session, keys.pose_tx(run=self.rid, vessel=me1))
         self.tau_pub = declare_lockstep_publisher(session, keys.control(run=self.rid, vessel=me1))
         self.tel_pub = session.declare_publisher(keys.telemetry(run=self.rid, vessel=me1))
+        self._tel_heard = MatchingFlag(self.tel_pub)
+        self.report_pub = session.declare_publisher(keys.report(run=self.rid, vessel=me1))
+        self._last_step = None if opts.forever else run.steps - 1  # the run's last sample: reported
+        self.last_report = -math.inf
         # with the hub no one in the loop reads this agent's pose (the hub makes it from the plant's
         # state): it is encoded and sent only while someone (a recorder, say) subscribes to it
         self._pose_heard = MatchingFlag(self.tx_pub) if self.hub else True
@@ -205,16 +216,25 @@ class AgentNode:
         self._telemetry(st, tau[0], diag[0], w)
 
     def _telemetry(self, st, tau, diag, w) -> None:
+        """This sample's Telemetry: on the telemetry key at ``--telemetry-hz`` (sim Hz in lockstep,
+        wall Hz in realtime) while a subscriber matches, on the report key every REPORT_PERIOD_S of
+        wall time and at the run's last sample. Built once when both are due."""
+        now = time.monotonic()
         if self.mode == "lockstep":
             every = max(1, int(round(self.run.control_hz / max(self.opts.telemetry_hz, 1e-9))))
-            if st.step % every:
-                return
-        now = time.monotonic()
-        if self.mode != "lockstep":
-            if now - self.last_tel < 1.0 / self.opts.telemetry_hz:
-                return
+            tel = not st.step % every
+        else:
+            tel = now - self.last_tel >= 1.0 / self.opts.telemetry_hz
+        tel = tel and bool(self._tel_heard)
+        last = st.step == self._last_step
+        report = last or now - self.last_report >= REPORT_PERIOD_S
+        if not (tel or report):
+            return
+        if tel and self.mode != "lockstep":
             self.last_tel = now
-        refresh = now - self._pct_at >= TIMING_REFRESH_S
+        if report:
+            self.last_report = now
+        refresh = last or now - self._pct_at >= TIMING_REFRESH_S
         if refresh:
             self._pct_at = now
         ages = self.table.ages(t=st.t)[self.nbrs].tolist()
@@ -226,7 +246,11 @@ class AgentNode:
             active=tuple((np.flatnonzero(w > 0) + 1).tolist()), controller=self.run.controller,
             dropped=self.dropped, samples=self.ticks, missed=self.missed, **self._timing_fields(refresh=refresh),
         )
-        self.tel_pub.put(wire.encode(msg))
+        payload = wire.encode(msg)
+        if tel:
+            self.tel_pub.put(payload)
+        if report:
+            self.report_pub.put(payload)
 
     def _timing_fields(self, *, refresh: bool) -> dict:
         """The telemetry's timing fields (wall clock, ms): period jitter p99 and state-to-tau p50

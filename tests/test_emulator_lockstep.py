@@ -107,6 +107,9 @@ def test_lockstep_equals_engine(runs, name):
             assert st[into_end]["delivered"] > 1.3 * st[into_middle]["delivered"], st
     else:
         assert all(s["dropped"] == 0 and s["delivered"] == 300 for s in report["links"].values())
+        # the agents' report of the last step (keys.report): every pose and state of the run timed
+        assert {k: d["n"] for k, d in report["link_delays_ms"].items()} == {k: 300 for k in report["links"]}
+        assert {k: d["n"] for k, d in report["state_delays_ms"].items()} == {f"plant->{i}": 300 for i in (1, 2, 3, 4)}
 
 
 @pytest.mark.parametrize("name", ["noise", "netem", "acoustic"])

@@ -51,9 +51,10 @@ EXIT_SLIPPED = 3
 
 #: children that are a router (a fresh interpreter whose first stdout line says where it listens)
 ROUTER_NAMES = ("router", "hub")
-#: telemetry samples the launcher's monitor keeps between two polls (50 ms apart): 4 agents at 8x real
-#: time send ~35 in that time, 64 agents at 20 Hz ~65
-TELEMETRY_RING = 4096
+#: report samples (the agents' telemetry on ``keys.report``) the launcher's monitor keeps between two
+#: polls (50 ms apart): each agent sends one every 0.5 s of wall time and one at the run's last step, so
+#: 64 agents send at most ~70 in that time
+TELEMETRY_RING = 512
 
 
 class Child:
@@ -240,10 +241,11 @@ class Monitor:
         self.stats = wire.LatestInbox()
         self.s.declare_subscriber(keys.clock(run=run), self.clock)
         self.s.declare_subscriber(keys.link_stats(run=run), self.stats)
-        # telemetry is the busiest stream here (every agent at --telemetry-hz: sim Hz in lockstep, so
-        # ~170 Hz an agent at 8x real time); only the newest of each is read, at each poll: kept in
-        # zenoh's ring, not by a Python callback per message
-        self.tel = NewestSubscription(self.s, keys.all_vessels(run=run, leaf="telemetry"), capacity=TELEMETRY_RING)
+        # the agents' telemetry as reported to the launcher (keys.report: 2 Hz of wall time and the run's
+        # last step, whatever --telemetry-hz; not the telemetry key, which the agents then send only
+        # while a viewer or a recorder listens); only the newest of each is read, at each poll: kept
+        # in zenoh's ring, not by a Python callback per message
+        self.tel = NewestSubscription(self.s, keys.all_vessels(run=run, leaf="report"), capacity=TELEMETRY_RING)
         self.last_clock = None
         self.last_stats = None
         self.telemetry: dict[int, object] = {}

@@ -49,6 +49,8 @@ RUN_VALUE_OPTIONS = ("--run", "--controller", "--case", "--reference", "--t-end"
                      "--netem", "--stale", "--time-mode", "--input-delay", "--fault")
 #: wire leaves published once per control step by each vessel (counted by step number)
 PER_STEP_LEAVES = ("state", "tau", "tx", "rx")
+#: an agent's ``keys.report``: a copy of its telemetry, at 2 Hz, for the launcher (not recorded)
+REPORT_SUFFIX = "/report"
 #: the loop's wake-up period, s: it drains what arrived meanwhile
 BATCH_S = 0.05
 #: messages between two sched_yield()s (~0.3 ms of work): the scheduler lets a running task finish
@@ -142,6 +144,8 @@ class Recorder:
             reference_all(self._traj, run.offsets, 0.0)
 
     def on_message(self, key: str, payload: bytes) -> None:
+        if key.endswith(REPORT_SUFFIX):
+            return  # the launcher's copy of a telemetry message the recorder has on the telemetry key
         before = self.dec.dropped
         msg = self.dec.decode(payload)
         if msg is None:

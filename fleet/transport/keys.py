@@ -14,7 +14,8 @@ Layout::
     fleet/<run>/vessel/<i>/tx          agent i -> netem          (wire.Pose)
     fleet/<run>/vessel/<i>/rx          netem -> agent i          (wire.PoseBundle)
     fleet/<run>/vessel/<i>/tau         agent i -> plant          (wire.Control)
-    fleet/<run>/vessel/<i>/telemetry   agent i -> viewer, logger (wire.Telemetry)
+    fleet/<run>/vessel/<i>/telemetry   agent i -> viewer, logger (wire.Telemetry, while one listens)
+    fleet/<run>/vessel/<i>/report      agent i -> launcher       (wire.Telemetry, 2 Hz and the last step)
     fleet/<run>/formation              viewer/cli -> agents      (wire.Formation)
     fleet/<run>/netem/config           viewer/cli -> netem       (wire.NetemConfig)
     fleet/<run>/netem/ack              netem -> viewer/cli       (wire.NetemAck)
@@ -40,6 +41,7 @@ __all__ = [
     "pose_rx",
     "control",
     "telemetry",
+    "report",
     "formation",
     "netem_config",
     "netem_ack",
@@ -60,7 +62,7 @@ __all__ = [
 
 ROOT = "fleet"
 #: leaf names used under ``fleet/<run>/vessel/<i>/``
-VESSEL_LEAVES = ("state", "tx", "rx", "tau", "telemetry")
+VESSEL_LEAVES = ("state", "tx", "rx", "tau", "telemetry", "report")
 #: node roles that declare liveliness tokens (others are accepted if they match _IDENT_RE)
 ROLES = ("router", "plant", "agent", "netem", "viewer", "launcher", "logger", "cli")
 
@@ -128,6 +130,13 @@ def control(*, run: str, vessel: int) -> str:
 def telemetry(*, run: str, vessel: int) -> str:
     """``fleet/<run>/vessel/<i>/telemetry``: agent i's internal signals."""
     return _vessel_key(run, vessel, "telemetry")
+
+
+def report(*, run: str, vessel: int) -> str:
+    """``fleet/<run>/vessel/<i>/report``: agent i's telemetry for the launcher's report and status
+    line, at a low rate whoever listens (the ``telemetry`` key carries it at the telemetry rate, but
+    only while someone subscribes there)."""
+    return _vessel_key(run, vessel, "report")
 
 
 def formation(*, run: str) -> str:
