@@ -245,8 +245,8 @@ def test_the_states_follow_the_audience(fleet):
     """Issue 14: the viewer hears the vessels' 100 Hz states and their telemetry only while a browser
     watches. Probe publishers on a state and a telemetry key (another session) see a matching
     subscriber while the scene is built and a client is connected, none once no client has been
-    connected for UNWATCHED_AFTER_S (so a hub's plant stops even encoding the states), and one again
-    when a client connects. The client is a
+    connected for UNWATCHED_AFTER_S (so a hub's plant stops even encoding the states; the viewer's
+    loop then turns at IDLE_RATE_HZ), and one again when a client connects. The client is a
     real websocket connection to the viewer's viser server that does what a viser page does to
     count as connected: it offers the page's subprotocol and sends its camera (viser's own message
     class). Right after the states come back the vessels are not 'silent' for want of them."""
@@ -259,7 +259,7 @@ def test_the_states_follow_the_audience(fleet):
 
     from fleet.transport import keys
     from fleet.transport.session import free_tcp_port
-    from viewer.app import UNWATCHED_AFTER_S, start_viser
+    from viewer.app import IDLE_RATE_HZ, UNWATCHED_AFTER_S, start_viser
 
     ep, _ = fleet
     server = start_viser("127.0.0.1", free_tcp_port())
@@ -283,6 +283,10 @@ def test_the_states_follow_the_audience(fleet):
             assert node.scene is not None
             # unheard for longer than silent_after_s: the vessels' newest states are that old now
             wait_until(lambda: node.vessel_status(1) == "silent", timeout=30, what="stale states unwatched")
+            # and the loop turns at IDLE_RATE_HZ, not at rate_hz (20): at most one turn a quarter second
+            k0, t0 = node._tick, time.monotonic()
+            wait_until(lambda: node._tick >= k0 + 3, timeout=30, what="the idle loop's turns")
+            assert node._tick - k0 <= IDLE_RATE_HZ * (time.monotonic() - t0) + 2, (node._tick - k0)
             with connect(f"ws://127.0.0.1:{server.get_port()}", subprotocols=[f"viser-v{viser.__version__}"],
                          open_timeout=30) as ws:
                 camera = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.01,

@@ -69,6 +69,10 @@ FORMATION_FETCH_S = 2.0
 #: s without a browser after which the viewer stops subscribing to the vessels' states and
 #: telemetry (a page reload does not churn the subscriptions)
 UNWATCHED_AFTER_S = 2.0
+#: the update loop's rate (Hz) once no page is connected and the states and telemetry are left
+#: (`ViewerNode._audience`): nothing to draw or to collect, only the clock, the link statistics and
+#: the acks to take in; a page that connects is seen within 1 / IDLE_RATE_HZ s
+IDLE_RATE_HZ = 4.0
 
 
 def ingress_downsampling(run: str, *, n: int = MAX_DOWNSAMPLED_VESSELS) -> list[dict]:
@@ -124,6 +128,7 @@ class ViewerNode(FleetState):
         self.gui = None
         self._plots = None
         self._tick = 0
+        self._idle = False  # no page and no states: the loop runs at IDLE_RATE_HZ (step)
         self._state_subs: list[Any] = []  # the vessels' states and telemetry, while someone watches (_audience)
         self._unwatched_since: float | None = None  # clock s since when no browser has been connected
         if session is not None:
@@ -346,6 +351,7 @@ class ViewerNode(FleetState):
             return
         watched = bool(self.server.get_clients())
         self._audience(watched)
+        self._idle = not watched and not self._state_subs
         if not watched:  # nobody watching: send nothing; the trails go on while the states come
             if self._state_subs:
                 self.scene.collect(self.frame())
@@ -358,7 +364,7 @@ class ViewerNode(FleetState):
             self.gui.refresh(self._tick, fr)
 
     def run(self, stop: threading.Event) -> None:
-        """Loop at ``rate_hz`` until ``stop`` is set."""
+        """Loop at ``rate_hz`` (IDLE_RATE_HZ while no one watches) until ``stop`` is set."""
         period = 1.0 / self.rate_hz
         nxt = time.monotonic()
         while not stop.is_set():
@@ -366,7 +372,7 @@ class ViewerNode(FleetState):
                 self.step()
             except Exception as exc:  # noqa: BLE001 - a drawing error must not kill the viewer
                 print(f"fleet viewer: update error: {exc!r}", file=sys.stderr)
-            nxt += period
+            nxt += max(period, 1.0 / IDLE_RATE_HZ) if self._idle else period
             delay = nxt - time.monotonic()
             if delay < -period:
                 nxt = time.monotonic()
