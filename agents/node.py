@@ -117,6 +117,8 @@ class AgentNode:
         self.tau_pub = declare_lockstep_publisher(session, keys.control(run=self.rid, vessel=me1))
         self.tel_pub = session.declare_publisher(keys.telemetry(run=self.rid, vessel=me1))
         self._tel_heard = MatchingFlag(self.tel_pub)
+        # lockstep: telemetry every this many samples (--telemetry-hz in sim Hz)
+        self._tel_every = max(1, int(round(run.control_hz / max(opts.telemetry_hz, 1e-9))))
         self.report_pub = session.declare_publisher(keys.report(run=self.rid, vessel=me1))
         self._last_step = None if opts.forever else run.steps - 1  # the run's last sample: reported
         self.last_report = -math.inf
@@ -221,8 +223,7 @@ class AgentNode:
         wall time and at the run's last sample. Built once when both are due."""
         now = time.monotonic()
         if self.mode == "lockstep":
-            every = max(1, int(round(self.run.control_hz / max(self.opts.telemetry_hz, 1e-9))))
-            tel = not st.step % every
+            tel = not st.step % self._tel_every
         else:
             tel = now - self.last_tel >= 1.0 / self.opts.telemetry_hz
         tel = tel and bool(self._tel_heard)
