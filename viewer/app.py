@@ -48,6 +48,7 @@ from fleet.transport.nodeutil import RUN_INFO_TIMEOUT_S, StopFlag
 from fleet.transport.options import port_value, rate_hz
 from fleet.transport.session import add_zenoh_args, config_from_args, declare_lockstep_publisher, open_session
 from viewer import validate as V
+from viewer.lighting import add_environment_arg, configure_environment
 from viewer.state import (  # noqa: F401  (re-exported: the viewer's names before the state model moved out)
     MAX_AMPLITUDE,
     MAX_SIGMA,
@@ -440,15 +441,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="interface to serve on (default 127.0.0.1 only)")
     p.add_argument("--rate", type=rate_hz, default=20.0, help="scene update rate, Hz (default 20)")
     p.add_argument("--no-trails", dest="trails", action="store_false", help="start with the trails hidden")
+    add_environment_arg(p)
     add_zenoh_args(p)
     return p
 
 
-def start_viser(host: str, port: int):
+def start_viser(host: str, port: int, *, environment: str = "none"):
+    """A started ``viser.ViserServer`` on ``host``:``port`` (TCP) with the viewer's theme and
+    ``environment`` lighting (see :func:`viewer.lighting.configure_environment`)."""
     import viser
 
     server = viser.ViserServer(host=host, port=port, label="fleet viewer", verbose=False)
     server.gui.configure_theme(control_layout="fixed", control_width="large", show_logo=False, dark_mode=False)
+    configure_environment(server, environment=environment)
     return server
 
 
@@ -476,6 +481,7 @@ def main(argv: list[str] | None = None) -> int:
     return run_viewer(
         config=config, run=args.run, scenario=scenario, reference=args.reference, host=args.host,
         port=args.port, rate=args.rate, trails=args.trails, prog="fleet viewer", ask_fleet=scenario is None,
+        environment=args.environment,
     )
 
 
@@ -495,9 +501,10 @@ def warm_up(scenario) -> None:
 
 def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, rate: float = 20.0,
                trails: bool = True, prog: str = "fleet viewer", stop: threading.Event | None = None, on_ready=None,
-               server=None, ask_fleet: bool = False) -> int:
+               server=None, ask_fleet: bool = False, environment: str = "none") -> int:
     """Open the session and the web server (unless ``server`` is given: a started
-    ``viser.ViserServer``, which is then stopped here too), loop until SIGTERM/SIGINT (or
+    ``viser.ViserServer``, which is then stopped here too; else one with ``environment``
+    lighting), loop until SIGTERM/SIGINT (or
     ``stop``), clean up. ``ask_fleet`` (no scenario given): the fleet's scenario from its plant
     (`fleet_scenario`), else what the traffic shows."""
     own = stop is None
@@ -515,7 +522,7 @@ def run_viewer(*, config, run: str, scenario, reference, host: str, port: int, r
         try:
             if server is None:
                 try:
-                    server = start_viser(host, port)
+                    server = start_viser(host, port, environment=environment)
                 except Exception as exc:  # noqa: BLE001
                     print(f"{prog}: cannot start the web server on {host}:{port}: {exc}", file=sys.stderr)
                     return 1

@@ -33,6 +33,7 @@ from fleet.transport.nodeutil import StopFlag, child_env, die_with_parent
 from fleet.transport.options import pace_value, port_value, positive_seconds, rate_hz
 from fleet.transport.session import free_tcp_port, make_config
 from fleet.transport.wake import Fifo
+from viewer.lighting import add_environment_arg
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "paper.toml"
@@ -61,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: at most X times real time (default 1; 0 = as fast as possible)")
     p.add_argument("--rate", type=rate_hz, default=20.0, help="scene update rate of the viewer, Hz (default 20)")
     p.add_argument("--no-trails", dest="trails", action="store_false", help="start with the trails hidden")
+    add_environment_arg(p)
     p.add_argument("--router-port", type=port_value, default=None, help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record the fleet to an MCAP file (fleet run --record: finalised when the demo stops)")
@@ -164,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     # fleet starts: a realtime fleet must not be starved of CPU in its first seconds
     warm_up(scenario)
     try:
-        server = start_viser(args.host, args.port)
+        server = start_viser(args.host, args.port, environment=args.environment)
     except Exception as exc:  # noqa: BLE001
         print(f"fleet demo: cannot start the web server on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 1

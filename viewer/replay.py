@@ -269,6 +269,7 @@ class ReplayApp:
 def main(argv: list[str] | None = None) -> int:
     from fleet.transport.options import port_value
     from fleet.run.recording import RecordingError, read_recording
+    from viewer.lighting import add_environment_arg, configure_environment
 
     p = argparse.ArgumentParser(prog="fleet replay", description="Replay a recording in the viewer (scrub, play, speed).")
     p.add_argument("file", metavar="FILE.mcap")
@@ -276,6 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--host", default="127.0.0.1", help="viser host (default 127.0.0.1: this machine only)")
     p.add_argument("--partial", action="store_true", help="replay an unfinalised (killed) recording")
     p.add_argument("--window", type=float, default=30.0, help="seconds of the plots (default 30)")
+    add_environment_arg(p)
     args = p.parse_args(argv)
     try:
         app = ReplayApp(read_recording(args.file, partial=args.partial), window_s=args.window)
@@ -287,6 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     import viser
 
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    configure_environment(server, environment=args.environment)
     app.attach(server)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
