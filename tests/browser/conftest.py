@@ -71,7 +71,7 @@ def fake_setup():
         procs.append(router)
         fake = fp.start_fake_fleet(ep, run)
         procs.append(fake)
-        viewer, url = fp.start_viewer(ep, run, free_tcp_port(), extra=["--reference", "slots", "--rate", "5", "--no-trails"])
+        viewer, url = fp.start_viewer(ep, run, free_tcp_port(), extra=["--reference", "slots", "--rate", "2", "--no-trails"])
         procs.append(viewer)
         yield ep, run, fake, url
     finally:

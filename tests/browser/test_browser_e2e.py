@@ -2,7 +2,7 @@
 
 The module's fleet is `fleet demo --mode lockstep --pace 0.5`: the real router, plant, netem node and
 one agent process per vessel, in deterministic lockstep paced to at most half real time, with the
-viewer at 5 Hz and no trails. What these tests claim (the GUI's edits reach every agent, the fleet
+viewer at 2 Hz and no trails. What these tests claim (the GUI's edits reach every agent, the fleet
 takes the new shape, refusals publish nothing, a cut drops on one direction only, Ctrl-C leaves
 nothing) does not need realtime; a paced lockstep fleet gives the same numbers on a busy or slow
 machine, only later, and leaves the browser most of the CPU. The default realtime `fleet demo` is
@@ -36,8 +36,9 @@ from fleet.transport.session import free_tcp_port, make_config, open_session
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(900)]
 
 SC = load_scenario(fp.PAPER)
-#: the module's demo: deterministic lockstep at most at half real time, viewer at 5 Hz, no trails
-DEMO_ARGS = ["--mode", "lockstep", "--pace", "0.5", "--rate", "5", "--no-trails"]
+#: the module's demo: deterministic lockstep at most at half real time, viewer at 2 Hz, no trails (each
+#: scene update makes a page draw for 250 ms: in software WebGL every frame is dear)
+DEMO_ARGS = ["--mode", "lockstep", "--pace", "0.5", "--rate", "2", "--no-trails"]
 #: the simulated clock not moving for this long (wall s) means the fleet is wedged; generous: a
 #: paced step is 20 ms of wall time, a 6x slower busy machine makes it ~0.5 s
 STALL_S = 60.0

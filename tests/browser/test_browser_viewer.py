@@ -2,7 +2,7 @@
 
 The fake fleet records every Formation / NetemConfig / Command it receives (its stdout), so the
 tests assert what reached the fleet; the page is checked through its DOM (viser's GUI), the scene
-through pixel statistics of the canvas against a viewer of an empty run. The viewer runs at 5 Hz
+through pixel statistics of the canvas against a viewer of an empty run. The viewer runs at 2 Hz
 without trails and the pages are small (software WebGL); every wait is the page's patience
 (`ViewerPage.patience_s`, from its measured load), and an "Apply" is clicked once, checked.
 """
