@@ -1,6 +1,6 @@
 """How soon a viewer page in a browser without a GPU takes its first click, per ``--environment``.
 
-    .venv/bin/python benchmarks/bench_page.py [--pages 3] [--baseline warehouse]
+    .venv/bin/python benchmarks/bench_page.py [--pages 3] [--baseline warehouse] [--demo]
 
 Starts a router, the browser tests' fake fleet (4 vessels; tests/browser/fake_fleet.py) and two
 `fleet viewer`s on it: one with ``--environment none`` (the default) and one with the baseline
@@ -15,6 +15,10 @@ opens --pages fresh pages on each, in turn. Per page:
 - ``frozen``: the time the page spent in frames longer than FROZEN_FRAME_S until then, s, and
   ``frame``, the longest frame, s (a script counts ``requestAnimationFrame`` from the page's
   first line).
+
+With ``--demo`` each page is the page of a `fleet demo --environment ENV` of its own instead (the
+default realtime fleet of the paper's four vessels, its viewer at 20 Hz: the fleet and the browser
+share the machine), started for that page and stopped after it.
 
 Printed: each page's figures, the medians per viewer, and the ratios none / baseline.
 """
@@ -67,6 +71,16 @@ def one_page(browser, url: str) -> dict[str, float]:
         ctx.close()
 
 
+def demo_page(browser, env: str) -> dict[str, float]:
+    """One page of a `fleet demo --environment env` started for it (stopped after)."""
+    demo = fp.Proc([fp.PY, "-m", "fleet", "demo", "--port", str(free_tcp_port()), "--environment", env], name="demo")
+    try:
+        url = demo.wait_line("viewer ready", timeout=fp.START_S).split("url=", 1)[1].split()[0]
+        return one_page(browser, url)
+    finally:
+        demo.stop(grace=20)
+
+
 def line(r: dict[str, float]) -> str:
     return (f"gui {r['gui']:5.2f} s, {CLICKS} clicks {r['clicks']:5.2f} s, frozen {r['frozen']:5.2f} s, "
             f"longest frame {r['frame']:5.2f} s")
@@ -76,27 +90,29 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--pages", type=int, default=3, help="pages per viewer (default 3)")
     ap.add_argument("--baseline", default="warehouse", help="the baseline viewer's --environment (default warehouse)")
+    ap.add_argument("--demo", action="store_true", help="each page a realtime `fleet demo` of its own")
     args = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
     run = f"bpage{os.getpid()}"
     procs = []
     try:
-        router, ep = fp.start_router(run)
-        procs.append(router)
-        procs.append(fp.start_fake_fleet(ep, run))
-        urls = {}
-        for env in ("none", args.baseline):
-            v, urls[env] = fp.start_viewer(ep, run, free_tcp_port(),
-                                           extra=["--reference", "slots", "--rate", "5", "--no-trails", "--environment", env])
-            procs.append(v)
+        urls: dict[str, str | None] = {"none": None, args.baseline: None}
+        if not args.demo:
+            router, ep = fp.start_router(run)
+            procs.append(router)
+            procs.append(fp.start_fake_fleet(ep, run))
+            for env in urls:
+                v, urls[env] = fp.start_viewer(ep, run, free_tcp_port(), extra=[
+                    "--reference", "slots", "--rate", "5", "--no-trails", "--environment", env])
+                procs.append(v)
         got: dict[str, list[dict[str, float]]] = {env: [] for env in urls}
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
             try:
                 for k in range(args.pages):
                     for env in (urls if k % 2 == 0 else list(urls)[::-1]):  # (alternate which goes first)
-                        r = one_page(browser, urls[env])
+                        r = demo_page(browser, env) if args.demo else one_page(browser, urls[env])
                         got[env].append(r)
                         print(f"page {k + 1}, --environment {env:9s}: {line(r)}", flush=True)
             finally:
