@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from viewer.lighting import ENVIRONMENTS, add_environment_arg, configure_environment
+from viewer.lighting import ENVIRONMENTS, configure_environment
 
 
 class _Scene:
@@ -74,10 +74,3 @@ def test_replay_refuses_an_unknown_environment(capsys, tmp_path):
         main([str(tmp_path / "x.mcap"), "--environment", "moon"])
     assert "invalid choice: 'moon'" in capsys.readouterr().err
 
-
-def test_add_environment_arg_alone():
-    import argparse
-
-    p = argparse.ArgumentParser()
-    add_environment_arg(p)
-    assert p.parse_args([]).environment == "none"
