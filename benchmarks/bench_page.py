@@ -75,8 +75,7 @@ def demo_page(browser, env: str) -> dict[str, float]:
     """One page of a `fleet demo --environment env` started for it (stopped after)."""
     demo = fp.Proc([fp.PY, "-m", "fleet", "demo", "--port", str(free_tcp_port()), "--environment", env], name="demo")
     try:
-        url = demo.wait_line("viewer ready", timeout=fp.START_S).split("url=", 1)[1].split()[0]
-        return one_page(browser, url)
+        return one_page(browser, fp.wait_viewer_url(demo))
     finally:
         demo.stop(grace=20)
 

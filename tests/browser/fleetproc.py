@@ -175,9 +175,13 @@ def start_viewer(endpoint: str, run: str, port: int, scenario: Path | None = PAP
     args += extra or []
     p = Proc(args, name="viewer")
     try:
-        line = p.wait_line("viewer ready", timeout=START_S)
+        url = wait_viewer_url(p)
     except Exception:
         p.stop()
         raise
-    url = line.split("url=", 1)[1].split()[0]
     return p, url
+
+
+def wait_viewer_url(p: Proc, timeout: float = START_S) -> str:
+    """The page's URL from the "viewer ready url=..." line of ``p`` (`fleet viewer`, `fleet demo`)."""
+    return p.wait_line("viewer ready", timeout=timeout).split("url=", 1)[1].split()[0]

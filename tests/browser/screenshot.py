@@ -48,8 +48,7 @@ def _one(args) -> bool:
 
     demo = fp.Proc([fp.PY, "-m", "fleet", "demo", "--port", str(free_tcp_port())], name="demo")
     try:
-        line = demo.wait_line("viewer ready", timeout=240)
-        url = line.split("url=", 1)[1].split()[0]
+        url = fp.wait_viewer_url(demo, timeout=240)
         deadline = time.monotonic() + args.wait
         while time.monotonic() < deadline:
             if not demo.alive():

@@ -176,8 +176,7 @@ def _start_demo(stack: contextlib.ExitStack, extra: list[str] = DEMO_ARGS) -> di
                     pass
 
     stack.callback(cleanup)
-    line = proc.wait_line("viewer ready", timeout=START_S)
-    url = line.split("url=", 1)[1].split()[0]
+    url = fp.wait_viewer_url(proc, timeout=START_S)
     ready = proc.wait_line(lambda s: "fleet ready" in s, timeout=START_S)
     run = info["run"] = ready.split("run=", 1)[1].split()[0]
     endpoint = ready.split("router=", 1)[1].split()[0]
