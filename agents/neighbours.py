@@ -19,6 +19,8 @@ import numpy as np
 from fleet.foundation.kinematics import eta_dot
 
 POLICIES = ("hold", "predict", "drop")
+#: the policies as the compiled loops take them (the engine's, `agents.sample.agent_sample_into`)
+POLICY_CODE = {"hold": 0, "predict": 1, "drop": 2}
 
 
 @dataclass(frozen=True)

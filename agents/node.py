@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 
-from agents.controllers import THETA, VARTHETA, VHAT, controller_step
-from agents.neighbours import NeighbourTable
+from agents.controllers import DIAG_SIZE, THETA, VARTHETA, VHAT
+from agents.neighbours import POLICY_CODE, NeighbourTable
+from agents.sample import SampleBuffers, agent_sample_into
 from fleet.transport import keys, wire
-from fleet.run.closedloop import reference_all, reference_all_into
 from fleet.transport.nodeutil import StopFlag, dump_stacks_on_signal, lose_once_from_env, wait_matching
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.foundation.reference import pack
@@ -80,7 +80,9 @@ class AgentNode:
         self.b = sc.b[i : i + 1].astype(float)
         self.policy = stale_from_run(run).for_agent(i)
         self.traj = pack(sc.trajectory)
-        self._ref = np.empty((1, 3, 6))  # this sample's eta_i^d and its derivatives (reference_all_into)
+        self._kind = POLICY_CODE[self.policy.kind]
+        self._b = float(self.b[0])
+        self._buf = SampleBuffers(n=n, diag_size=DIAG_SIZE)  # agent_sample_into's scratch and outputs
         self.formation_version = 0
         self.state_in = wire.FifoInbox() if self.mode == "lockstep" else wire.LatestInbox()
         self._ahead: wire.VesselState | None = None  # lockstep: a later state seen while waiting for a bundle
@@ -104,9 +106,9 @@ class AgentNode:
         if not self.hub:
             session.declare_subscriber(self.state_key, self.state_in)
         rx_key = keys.pose_rx(run=self.rid, vessel=me1)
-        # lockstep with a hub: one bundle a step and nothing else to wait for, so the bundles wait in
-        # zenoh's own FIFO and the loop blocks there (ChannelInbox: no Python thread per message)
-        self.rx_channel = ChannelInbox(session, rx_key) if self.hub and self.mode == "lockstep" else None
+        # with a hub the bundles (one a sample, with this vessel's state) wait in zenoh's own FIFO
+        # and the loop blocks there (ChannelInbox: no Python thread per message)
+        self.rx_channel = ChannelInbox(session, rx_key) if self.hub else None
         if self.rx_channel is None:
             session.declare_subscriber(rx_key, self.rx_in)
         else:
@@ -197,25 +199,24 @@ class AgentNode:
 
     def _control(self, st: wire.VesselState) -> None:
         t = st.t
-        eta = np.asarray(st.eta_meas)[None]
-        nu = np.asarray(st.nu_meas)[None]
-        ref = self._ref
-        reference_all_into(self.traj, self.offsets, t, ref)
-        ke, kn, w = self.table.view(t=t, base_weights=self.base_w, policy=self.policy)
-        self.state, tau, diag = controller_step(
-            self.state, self.gains, eta, nu, ke[None], kn[None], w[None], self.delta, self.b, ref, self.run.h
-        )
-        v_hat = self.state[0, VHAT]
+        buf, tbl = self._buf, self.table
+        meas = buf.meas
+        meas[:6] = st.eta_meas
+        meas[6:] = st.nu_meas
+        agent_sample_into(self.state[0], self.gains[0], meas, tbl.eta, tbl.nu, tbl.t_sent, self.base_w, self._kind,
+                          self.policy.timeout, self.delta[0], self._b, self.traj, self.offsets[0], t, self.run.h,
+                          buf.ke, buf.kn, buf.w, buf.ref, buf.tau, buf.diag, buf.work)
+        tau, diag, w = buf.tau, buf.diag, buf.w
         payload = wire.encode(wire.Control(
-            vessel=self.me + 1, step=st.step, t=t, tau=wire.vec(tau[0]), formation_version=self.formation_version,
-            v_hat=wire.vec(v_hat),
+            vessel=self.me + 1, step=st.step, t=t, tau=wire.vec(tau), formation_version=self.formation_version,
+            v_hat=wire.vec(self.state[0, VHAT]),
         ))
         self._sent_tau = (st.step, payload)
         if not self.lose.take("tau", st.step):
             self.tau_pub.put(payload)
         if self.mode == "realtime" and st.wall > 0:
             self.latency.add(time.time() - st.wall)
-        self._telemetry(st, tau[0], diag[0], w)
+        self._telemetry(st, tau, diag, w)
 
     def _telemetry(self, st, tau, diag, w) -> None:
         """This sample's Telemetry: on the telemetry key at ``--telemetry-hz`` (sim Hz in lockstep,
@@ -284,12 +285,13 @@ class AgentNode:
         """Run the compiled step once on copies (numba loads its cache on the first call, 0.3-1 s):
         done before the liveliness token, so the plant never starts while an agent is still loading."""
         sc = self.run.scenario
-        eta = sc.eta0[self.me : self.me + 1].copy()
-        nu = sc.nu0[self.me : self.me + 1].copy()
-        ref = reference_all(self.traj, self.offsets, 0.0)
-        ke, kn, w = self.table.view(t=0.0, base_weights=self.base_w, policy=self.policy)
-        controller_step(self.state.copy(), self.gains, eta, nu, ke[None], kn[None], w[None], self.delta, self.b, ref,
-                        self.run.h)
+        buf = SampleBuffers(n=self.n, diag_size=DIAG_SIZE)
+        buf.meas[:6] = sc.eta0[self.me]
+        buf.meas[6:] = sc.nu0[self.me]
+        tbl = NeighbourTable(n=self.n, me=self.me)
+        agent_sample_into(self.state[0].copy(), self.gains[0], buf.meas, tbl.eta, tbl.nu, tbl.t_sent, self.base_w,
+                          self._kind, self.policy.timeout, self.delta[0], self._b, self.traj, self.offsets[0], 0.0,
+                          self.run.h, buf.ke, buf.kn, buf.w, buf.ref, buf.tau, buf.diag, buf.work)
 
     def start(self) -> bool:
         self.warm_up()
@@ -413,7 +415,8 @@ class AgentNode:
     def _next_state_rt(self, *, timeout: float) -> tuple[bool, wire.VesselState | None]:
         """Realtime: (anything came within timeout s, the newest state that came), the neighbours'
         poses that came with it taken in. Without a hub the plant's state key; with one, the bundles
-        (a state comes in the bundle of what the links deliver at its sample)."""
+        (a state comes in the bundle of what the links deliver at its sample), waited for with no
+        timeout (a bundle comes every sample; a wake-up returns (True, None))."""
         if not self.hub:
             if not self.state_in.wait(timeout=timeout):
                 return False, None
@@ -424,18 +427,21 @@ class AgentNode:
         st, self._rt_ahead = self._rt_ahead, None
         if st is not None:
             return True, st
-        item = self.rx_in.get(timeout=timeout)
-        if item is None:
-            return False, None
-        for payload in (item[1], *(p for _, p in self.rx_in.drain())):
-            self._rx(payload)  # keeps the newest state in _rt_ahead
+        # no deadline: the hub sends a bundle every sample, and a sample that never comes is counted
+        # by the gap to the next one (an alarm per sample would cost two thread wake-ups)
+        payload = self.rx_channel.get()
+        if payload is None:  # woken (stopped, or an alarm of _await_neighbours that came late): no miss
+            return True, None
+        for p in (payload, *self.rx_channel.drain()):
+            self._rx(p)  # keeps the newest state in _rt_ahead
         st, self._rt_ahead = self._rt_ahead, None
         return True, st
 
     def run_realtime(self) -> int:
         """Paced by the plant's clock: each new VesselState (one per control period) is answered at
         once, so tau_k reaches the plant within the period it is meant for. Period jitter is the
-        deviation of the interval between samples from h; a sample not seen within 1.5 h is missed."""
+        deviation of the interval between samples from h; a sample skipped is missed, and without the
+        hub so is each 1.5 h in which no state came."""
         h = self.run.h
         last_step = -1
         last_t = None
@@ -471,13 +477,22 @@ class AgentNode:
         Poses that the network delays beyond the deadline are used as stale (the stale policy decides)."""
         nbrs = self.nbrs
         while True:
-            for _, p in self.rx_in.drain():
-                self._rx(p)
+            if self.hub:
+                for p in self.rx_channel.drain():
+                    self._rx(p)
+            else:
+                for _, p in self.rx_in.drain():
+                    self._rx(p)
             if np.all(self.table.t_sent[nbrs] >= t):
                 return
             left = deadline - time.perf_counter()
             if left <= 0 or self.stop:
                 return
+            if self.hub:
+                payload = self.rx_channel.get_until(time.monotonic() + left)
+                if payload is not None:
+                    self._rx(payload)
+                continue
             item = self.rx_in.get(timeout=left)
             if item is not None:
                 self._rx(item[1])

@@ -350,6 +350,49 @@ def test_channel_inbox_delivers_in_order_and_a_wake_up_stays_in_its_session(rout
         assert other == [*sent, b"marker"]
 
 
+def test_channel_inbox_waits_until_a_deadline_and_drains(router):
+    """`ChannelInbox.get_until`: a sample that comes before the deadline is returned at once; with
+    nothing coming it returns None, never before the deadline, also when the alarm of an earlier
+    get (which a sample ended first) has fired into the FIFO meanwhile; a `wake` ends it early (a
+    stop). `drain` returns what waits, in order, without the wake-ups."""
+    from fleet.transport.session import ChannelInbox
+
+    _, ep = router
+    key = keys.pose_rx(run="test", vessel=4)
+    with client(ep) as a, client(ep) as b:
+        inbox = ChannelInbox(b, key)
+        fired: list[float] = []
+        fire = inbox._alarm_fired
+        inbox._alarm_fired = lambda: (fire(), fired.append(time.monotonic()))  # counts the alarms put
+        pub = declare_lockstep_publisher(a, key)
+        wait_until(lambda: pub.matching_status.matching, 5, "publisher matching")
+        pub.put(b"first")
+        assert inbox.get_until(time.monotonic() + 30.0) == b"first"  # it came: no wait for the deadline
+        # that call's alarm (+30 s) moves to a nearer deadline; nothing comes
+        early = time.monotonic() + 0.2
+        assert inbox.get_until(early) is None
+        assert time.monotonic() >= early and len(fired) == 1
+        # a sample ends a get; its alarm fires into the FIFO afterwards; the next get outlasts it
+        pub.put(b"second")
+        assert inbox.get_until(time.monotonic() + 0.2) == b"second"
+        wait_until(lambda: len(fired) == 2, 10, "the stale alarm")
+        later = time.monotonic() + 0.5
+        assert inbox.get_until(later) is None
+        assert time.monotonic() >= later and len(fired) == 3
+        # a wake-up (a stop) ends the wait long before its deadline
+        threading.Timer(0.1, inbox.wake).start()
+        t0 = time.monotonic()
+        assert inbox.get_until(t0 + 60.0) is None
+        assert time.monotonic() - t0 < 30.0
+        inbox.wake()
+        for p in (b"x", b"", b"z"):
+            pub.put(p)
+        got: list[bytes] = []
+        wait_until(lambda: got.extend(inbox.drain()) or len(got) >= 3, 10, "three samples")
+        assert got == [b"x", b"", b"z"]
+        assert inbox.get_nowait() is None
+
+
 def test_runs_are_isolated_on_one_router(router):
     _, ep = router
     n = 40

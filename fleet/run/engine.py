@@ -26,7 +26,7 @@ import numpy as np
 
 from agents.controllers import (D_E, D_Z, DIAG_SIZE, S_THETA, S_VARTHETA, S_VHAT, WORK_SIZE, agent_step_into,
                                 controller_step)
-from agents.neighbours import NeighbourTable, StalePolicy
+from agents.neighbours import POLICY_CODE, NeighbourTable, StalePolicy
 from fleet._numba_cache import NO_REFCOUNT, njit
 from fleet.run.closedloop import (DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all,  # noqa: F401  (re-exported)
                                   reference_all_into)
@@ -82,7 +82,6 @@ def _alloc(k: int, n: int, record_theta: bool) -> dict[str, np.ndarray]:
     return out
 
 
-POLICY_CODE = {"hold": 0, "predict": 1, "drop": 2}
 #: neighbour-list link codes besides a link's index: heard every sample (ideal), never heard
 IDEAL_LINK, NO_LINK = -2, -1
 

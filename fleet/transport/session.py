@@ -47,6 +47,8 @@ from typing import Any
 
 import zenoh
 
+from fleet.transport.wake import Wake
+
 __all__ = [
     "DEFAULT_ROUTER_PORT",
     "DEFAULT_LEASE_MS",
@@ -563,24 +565,113 @@ class ChannelInbox:
     #: the attachment of a wake-up (the wake-ups never leave the session; a remote sample that
     #: carried it would only make the loop look at its stop flag once more)
     WAKE = b"fleet-wake"
+    #: the attachment of the wake-up :meth:`get_until` puts at its deadline
+    ALARM = b"fleet-alarm"
 
     def __init__(self, session: Any, key: str, *, capacity: int = 256) -> None:
         self._session = session
         self._key = key
         self.sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._alarm: _Alarm | None = None
 
     def get(self) -> bytes | None:
         """The next sample's payload, waiting as long as it takes; None for a wake-up."""
-        sample = self.sub.recv()
-        att = sample.attachment
-        if att is not None and att.to_bytes() == self.WAKE:
-            return None
-        return sample.payload.to_bytes()
+        return self._payload(self.sub.recv())
+
+    def get_until(self, deadline: float) -> bytes | None:
+        """The next sample's payload, waiting until ``deadline`` (``time.monotonic()`` s) at most;
+        None once it has passed, or for a :meth:`wake` (the caller looks at its stop flag). zenoh's
+        ``recv`` has no timeout: a thread of this inbox's own (started at the first call) puts a
+        wake-up at the deadline, so a loop that rarely needs one (a sample usually comes first)
+        pays a thread wake-up only when it does."""
+        if deadline <= time.monotonic():
+            return self.get_nowait()
+        if self._alarm is None:
+            self._alarm = _Alarm(self._alarm_fired)
+        self._alarm.arm(deadline)
+        while True:
+            sample = self.sub.recv()
+            payload = self._payload(sample)
+            if payload is not None or not self._is_alarm(sample) or time.monotonic() >= deadline:
+                return payload
+            # an alarm armed for an earlier deadline (the thread cannot take one back): wait on
+
+    def get_nowait(self) -> bytes | None:
+        """The oldest sample's payload now waiting, or None (wake-ups skipped)."""
+        while True:
+            sample = self.sub.try_recv()
+            if sample is None:
+                return None
+            payload = self._payload(sample)
+            if payload is not None:
+                return payload
+
+    def drain(self) -> list[bytes]:
+        """Every sample's payload now waiting, oldest first, without waiting (wake-ups skipped)."""
+        out = []
+        while (payload := self.get_nowait()) is not None:
+            out.append(payload)
+        return out
 
     def wake(self) -> None:
         """Make a blocked (or the next) :meth:`get` return None. Nothing to wake once the session is closed."""
+        self._put_wake(self.WAKE)
+
+    def _put_wake(self, attachment: bytes) -> None:
         with contextlib.suppress(zenoh.ZError):
-            self._session.put(self._key, b"", attachment=self.WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            self._session.put(self._key, b"", attachment=attachment, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+    def _payload(self, sample: Any) -> bytes | None:
+        att = sample.attachment
+        if att is not None and att.to_bytes() in (self.WAKE, self.ALARM):
+            return None
+        return sample.payload.to_bytes()
+
+    def _is_alarm(self, sample: Any) -> bool:
+        att = sample.attachment
+        return att is not None and att.to_bytes() == self.ALARM
+
+    def _alarm_fired(self) -> None:
+        self._put_wake(self.ALARM)
+
+
+class _Alarm:
+    """One thread that calls ``fire()`` at the deadline last armed (``time.monotonic()`` s). Arming
+    again moves the deadline; a deadline that has passed fires once."""
+
+    def __init__(self, fire: Any) -> None:
+        self._fire = fire
+        self._lock = threading.Lock()
+        self._deadline: float | None = None
+        self._sleeping_until: float | None = None  # the deadline the thread waits for (None: none)
+        self._wake = Wake()
+        threading.Thread(target=self._run, name="inbox-alarm", daemon=True).start()
+
+    def arm(self, deadline: float) -> None:
+        with self._lock:
+            self._deadline = deadline
+            # the thread sleeps until an earlier deadline: it finds this one when it wakes
+            early = self._sleeping_until is not None and self._sleeping_until <= deadline
+        if not early:
+            self._wake.set()
+
+    def _run(self) -> None:
+        while True:
+            with self._lock:
+                d = self._deadline
+                self._sleeping_until = d
+            if d is None:
+                self._wake.wait()
+                continue
+            left = d - time.monotonic()
+            if left > 0:
+                self._wake.wait(timeout=left)
+                continue
+            with self._lock:
+                if self._deadline != d:
+                    continue  # armed again meanwhile
+                self._deadline = None
+            self._fire()
 
 
 #: zenoh priority of rare, awaited answers (the netem node's acks): a queue of their own on every link,
