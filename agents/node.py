@@ -75,6 +75,7 @@ class AgentNode:
         self.base_w = sc.adjacency[i].copy()
         self.nbrs = np.nonzero(self.base_w > 0)[0]  # this agent's neighbours (0-based): the graph is fixed
         self.nbr_ids = [int(j) + 1 for j in self.nbrs]  # the same, as vessel ids
+        self._nbr_list = [int(j) for j in self.nbrs]  # the same, as a list (the per-sample freshness check)
         self.delta = sc.delta[i : i + 1].copy()
         self.offsets = run.offsets[i : i + 1].copy()
         self.b = sc.b[i : i + 1].astype(float)
@@ -154,6 +155,8 @@ class AgentNode:
             print(f"fleet agent {self.me + 1}: could not fetch the run's formation ({exc})", file=sys.stderr)
 
     def _formation(self) -> None:
+        if not len(self.form_in):  # the usual case, read without the inbox's lock
+            return
         payload = self.form_in.get(self.form_key)
         if payload is not None:
             self._apply_formation(payload)
@@ -475,7 +478,7 @@ class AgentNode:
         plant -> agent j -> netem -> here, a millisecond or so behind this agent's own state. Without
         the wait every neighbour is one period stale, which under 'hold' biases e_i by deg_i h eta^d'.
         Poses that the network delays beyond the deadline are used as stale (the stale policy decides)."""
-        nbrs = self.nbrs
+        nbrs, t_sent = self._nbr_list, self.table.t_sent
         while True:
             if self.hub:
                 for p in self.rx_channel.drain():
@@ -483,7 +486,10 @@ class AgentNode:
             else:
                 for _, p in self.rx_in.drain():
                     self._rx(p)
-            if np.all(self.table.t_sent[nbrs] >= t):
+            for j in nbrs:  # (np.all over an index array costs more than the loop: a per-sample wake is cold)
+                if not t_sent[j] >= t:
+                    break
+            else:
                 return
             left = deadline - time.perf_counter()
             if left <= 0 or self.stop:
