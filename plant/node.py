@@ -23,7 +23,7 @@ from collections.abc import Callable
 import numpy as np
 
 from fleet.transport import keys, wire
-from fleet.run.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all
+from fleet.run.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all_into
 from fleet.transport.nodeutil import LiveSet, StopFlag, dump_stacks_on_signal, lose_once_from_env, wait_matching
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.run.outages import outages_of
@@ -31,7 +31,7 @@ from fleet.foundation.reference import pack
 from fleet.run.runspec import run_info_of, run_spec_from_args
 from fleet.run.scenario import ScenarioError, node_faults, parse_scenario, read_scenario_text
 from fleet.transport.session import MatchingFlag, config_from_args, declare_lockstep_publisher, open_session
-from plant.integrate import rk4_hold, saturate
+from plant.integrate import rk4_hold_into, saturate_into
 from plant.noise import SensorNoise, draw_fleet
 from plant.vectors import DISTURBANCE
 
@@ -59,7 +59,10 @@ class PlantNode:
         self.n = n
         sc = run.scenario
         self.x0 = np.hstack([sc.eta0, sc.nu0]).astype(float)
-        self.x = self.x0.copy()
+        self.x = self.x0.copy()  # advanced in place (rk4_hold_into)
+        self._ref = np.empty((n, 3, 6))  # each sample's reference (reference_all_into)
+        self._limited = np.empty((n, 6))  # each sample's saturated tau
+        self._stages = np.empty((5, n, 12))  # RK4's scratch
         self.noises = [SensorNoise(sigma=run.sigma, seed=run.seed, vessel=i + 1) for i in range(n)]
         self.dist = run.dist.copy()
         self.dist_amp0 = run.dist[DISTURBANCE.slice("amplitude")].copy()
@@ -313,11 +316,13 @@ class PlantNode:
         """Call the compiled steps once (numba loads its cache on the first call) before going live."""
         run, p = self.run, self.run.plant
         tau = np.zeros((self.n, 6))
-        ref = reference_all(self.traj, run.offsets, 0.0)
+        ref = self._ref
+        reference_all_into(self.traj, run.offsets, 0.0, ref)
         check_divergence(self.x, tau, ref, DIVERGENCE_LIMIT)
         measure(self.x, np.zeros_like(self.x))
-        rk4_hold(0.0, self.x, saturate(tau, p.tau_max), run.h / run.substeps, run.substeps, p.m_diag, p.d_diag,
-                 p.restoring, self.dist, run.current)
+        saturate_into(tau, p.tau_max, self._limited)
+        rk4_hold_into(0.0, self.x.copy(), self._limited, run.h / run.substeps, run.substeps, p.m_diag, p.d_diag,
+                      p.restoring, self.dist, run.current, self._stages)
 
     def run_loop(self) -> int:
         self.started = False
@@ -398,7 +403,8 @@ class PlantNode:
             for i in (*self.dead, *self.out):
                 tau[i] = 0.0
             tau = self.input_delay.push(k=k, tau=tau)  # --input-delay d: the tau of sample k - d acts
-            ref = reference_all(self.traj, run.offsets, t)
+            ref = self._ref
+            reference_all_into(self.traj, run.offsets, t, ref)
             r = k % cap
             rec["eta"][r] = self.x[:, :6]
             rec["nu"][r] = self.x[:, 6:]
@@ -410,8 +416,9 @@ class PlantNode:
                 k += 1
                 break
             if not self.paused:
-                self.x = rk4_hold(t, self.x, saturate(tau, p.tau_max), h_sub, substeps,
-                                  p.m_diag, p.d_diag, p.restoring, self.dist, run.current)
+                saturate_into(tau, p.tau_max, self._limited)  # (rk4_hold's arithmetic, in place: no allocation)
+                rk4_hold_into(t, self.x, self._limited, h_sub, substeps, p.m_diag, p.d_diag, p.restoring, self.dist,
+                              run.current, self._stages)
             k += 1
         wall = time.perf_counter() - t_wall0
         if self.resent:
