@@ -415,45 +415,45 @@ class AgentNode:
             k += 1
         return 0
 
-    def _next_state_rt(self, *, timeout: float) -> tuple[bool, wire.VesselState | None]:
-        """Realtime: (anything came within timeout s, the newest state that came), the neighbours'
-        poses that came with it taken in. Without a hub the plant's state key; with one, the bundles
-        (a state comes in the bundle of what the links deliver at its sample), waited for with no
-        timeout (a bundle comes every sample; a wake-up returns (True, None))."""
+    def _next_state_rt(self, *, timeout: float) -> tuple[int, wire.VesselState | None]:
+        """Realtime: (how many whole ``timeout`` s passed with nothing, the newest state that came),
+        the neighbours' poses that came with it taken in. Without a hub the plant's state key,
+        waited for ``timeout`` s at most; with one, the bundles (a state comes in the bundle of what
+        the links deliver at its sample), waited for with no deadline (a bundle comes every sample,
+        and an alarm per sample would cost two thread wake-ups): the silence is measured instead,
+        so both count the same timeouts. A wake-up (a stop) returns (timeouts so far, None)."""
         if not self.hub:
             if not self.state_in.wait(timeout=timeout):
-                return False, None
+                return 1, None
             payload = self.state_in.get(self.state_key)
             for _, p in self.rx_in.drain():
                 self._rx(p)
-            return True, None if payload is None else self.state_dec.decode(payload)
+            return 0, None if payload is None else self.state_dec.decode(payload)
         st, self._rt_ahead = self._rt_ahead, None
         if st is not None:
-            return True, st
-        # no deadline: the hub sends a bundle every sample, and a sample that never comes is counted
-        # by the gap to the next one (an alarm per sample would cost two thread wake-ups)
+            return 0, st
+        t0 = time.perf_counter()
         payload = self.rx_channel.get()
-        if payload is None:  # woken (stopped, or an alarm of _await_neighbours that came late): no miss
-            return True, None
+        silent = int((time.perf_counter() - t0) // timeout)
+        if payload is None:  # woken (stopped, or an alarm of _await_neighbours that came late)
+            return silent, None
         for p in (payload, *self.rx_channel.drain()):
             self._rx(p)  # keeps the newest state in _rt_ahead
         st, self._rt_ahead = self._rt_ahead, None
-        return True, st
+        return silent, st
 
     def run_realtime(self) -> int:
         """Paced by the plant's clock: each new VesselState (one per control period) is answered at
         once, so tau_k reaches the plant within the period it is meant for. Period jitter is the
-        deviation of the interval between samples from h; a sample skipped is missed, and without the
-        hub so is each 1.5 h in which no state came."""
+        deviation of the interval between samples from h; a sample skipped is missed, and so is each
+        1.5 h in which no state came."""
         h = self.run.h
         last_step = -1
         last_t = None
         while not self.stop:
-            came, st = self._next_state_rt(timeout=1.5 * h)
-            if not came:
-                if last_t is not None:
-                    self.missed += 1
-                continue
+            silent, st = self._next_state_rt(timeout=1.5 * h)
+            if silent and last_t is not None:
+                self.missed += silent
             if st is None or st.step <= last_step:
                 continue
             if st.wall > 0:
