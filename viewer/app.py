@@ -452,7 +452,8 @@ def start_viser(host: str, port: int, *, environment: str = "none"):
     import viser
 
     server = viser.ViserServer(host=host, port=port, label="fleet viewer", verbose=False)
-    server.gui.configure_theme(control_layout="fixed", control_width="large", show_logo=False, dark_mode=False)
+    server.gui.configure_theme(control_width="large", show_logo=False, dark_mode=False)
+    server.gui.main_panel.dock_right()  # (what viser's deprecated control_layout="fixed" did)
     configure_environment(server, environment=environment)
     return server
 
