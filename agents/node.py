@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from agents.controllers import DIAG_SIZE, THETA, VARTHETA, VHAT
+from agents.controllers import THETA, VARTHETA, VHAT
 from agents.neighbours import POLICY_CODE, NeighbourTable
 from agents.sample import SampleBuffers, agent_sample_into
 from fleet.transport import keys, wire
@@ -83,7 +83,7 @@ class AgentNode:
         self.traj = pack(sc.trajectory)
         self._kind = POLICY_CODE[self.policy.kind]
         self._b = float(self.b[0])
-        self._buf = SampleBuffers(n=n, diag_size=DIAG_SIZE)  # agent_sample_into's scratch and outputs
+        self._buf = SampleBuffers(n=n)  # agent_sample_into's scratch and outputs
         self.formation_version = 0
         self.state_in = wire.FifoInbox() if self.mode == "lockstep" else wire.LatestInbox()
         self._ahead: wire.VesselState | None = None  # lockstep: a later state seen while waiting for a bundle
@@ -288,7 +288,7 @@ class AgentNode:
         """Run the compiled step once on copies (numba loads its cache on the first call, 0.3-1 s):
         done before the liveliness token, so the plant never starts while an agent is still loading."""
         sc = self.run.scenario
-        buf = SampleBuffers(n=self.n, diag_size=DIAG_SIZE)
+        buf = SampleBuffers(n=self.n)
         buf.meas[:6] = sc.eta0[self.me]
         buf.meas[6:] = sc.nu0[self.me]
         tbl = NeighbourTable(n=self.n, me=self.me)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.controllers import WORK_SIZE, agent_step_into
+from agents.controllers import DIAG_SIZE, WORK_SIZE, agent_step_into
 from fleet._numba_cache import NO_REFCOUNT, njit
 from fleet.foundation.kinematics import eta_dot_tuple
 from fleet.foundation.reference_kernel import reference_eval_into
@@ -24,13 +24,13 @@ class SampleBuffers:
 
     __slots__ = ("ke", "kn", "w", "ref", "tau", "diag", "work", "meas")
 
-    def __init__(self, *, n: int, diag_size: int) -> None:
+    def __init__(self, *, n: int) -> None:
         self.ke = np.zeros((n, 6))
         self.kn = np.zeros((n, 6))
         self.w = np.zeros(n)
         self.ref = np.zeros((3, 6))
         self.tau = np.zeros(6)
-        self.diag = np.zeros(diag_size)
+        self.diag = np.zeros(DIAG_SIZE)
         self.work = np.zeros(WORK_SIZE)
         self.meas = np.zeros(12)
 

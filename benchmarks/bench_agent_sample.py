@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from agents.controllers import DIAG_SIZE, controller_step  # noqa: E402
+from agents.controllers import controller_step  # noqa: E402
 from agents.neighbours import POLICY_CODE, AgentPolicy, NeighbourTable  # noqa: E402
 from agents.sample import SampleBuffers, agent_sample_into  # noqa: E402
 from fleet.foundation.reference import pack  # noqa: E402
@@ -57,7 +57,7 @@ def paths(me: int = 1):
         old_state[0], _, _ = controller_step(old_state[0], gains, eta, nu, ke[None], kn[None], w[None], delta, b, ref, h)
 
     state = run.state0[me].copy()
-    buf = SampleBuffers(n=n, diag_size=DIAG_SIZE)
+    buf = SampleBuffers(n=n)
     kind, bi = POLICY_CODE[policy.kind], float(b[0])
 
     def new() -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.controllers import DIAG_SIZE, controller_step
+from agents.controllers import controller_step
 from agents.neighbours import POLICY_CODE, AgentPolicy, NeighbourTable
 from agents.sample import SampleBuffers, agent_sample_into
 from fleet.foundation.reference import pack
@@ -39,7 +39,7 @@ def test_one_compiled_sample_equals_view_reference_and_controller(policy, me):
     table = NeighbourTable(n=n, me=me)
     ref_state = run.state0[me : me + 1].copy()
     state = run.state0[me].copy()
-    buf = SampleBuffers(n=n, diag_size=DIAG_SIZE)
+    buf = SampleBuffers(n=n)
     ref = np.empty((1, 3, 6))
     silent = next(j for j in range(n) if j != me and base_w[j] == 0)  # never heard: left out under every policy
     compared = predicted = dropped = 0
