@@ -140,3 +140,36 @@ def test_realtime_converges_nominal_100hz(paper_rt):
 def test_realtime_thrust_from_the_start(paper_rt):
     """Every vessel gets a control input within 50 ms (5 samples) of the plant's start."""
     assert max(paper_rt["first_thrust_step"]) <= 5, paper_rt["first_thrust_step"]
+
+
+#: the link delay of the delayed-links run: longer than the agents' wait for their neighbours'
+#: poses of the same sample (agents.node.FRESH_WAIT periods), so every wait lasts to its deadline
+DELAY_MS = 30.0
+
+
+def test_realtime_hub_agents_wait_for_delayed_poses_until_their_deadline(tmp_path):
+    """Realtime with the hub and `--netem "delay 30ms"`: a neighbour's pose of a sample never comes
+    within the agent's wait for it, so each sample's wait ends at its deadline, FRESH_WAIT h after
+    the state came (an alarm thread's wake-up: `ChannelInbox.get_until`, zenoh's recv has no
+    timeout). Then state -> tau is at least that wait (4 ms at 100 Hz) and under one period: an
+    alarm that did not fire would leave the agent waiting for the next sample's bundle (10 ms), one
+    that fired at once would give no wait. The links applied the delay, and the fleet is stable."""
+    from agents.node import FRESH_WAIT
+
+    load0 = os.getloadavg()[0]
+    rc, fr = run_to_end([str(PAPER), "--mode", "realtime", "--control-rate", str(RATE), "--t-end", "3", "--hub",
+                         "--netem", f"delay {DELAY_MS:g}ms", "--json", "--allow-slip"], tmp_path, tag="rt-hub-delay")
+    assert rc == 0, fr.diagnostics()
+    rep = fr.json()
+    assert not rep["diverged"]
+    assert all(s["mean_delay_ms"] == pytest.approx(DELAY_MS) for s in rep["links"].values()), rep["links"]
+    for name, d in rep["link_delays_ms"].items():
+        assert d["p50"] >= DELAY_MS, (name, d)
+    wait_ms, period_ms = FRESH_WAIT * 1e3 / RATE, 1e3 / RATE
+    p50 = rep["state_to_tau_p50_ms"]
+    print(f"\n[rt-hub-delay] state -> tau p50 {p50} ms (wait {wait_ms:g} ms, period {period_ms:g} ms); missed "
+          f"{rep.get('missed_ratio')}; load average {os.getloadavg()[0]:.1f}")
+    assert p50 >= wait_ms, f"state -> tau p50 {p50} ms: the wait ended before its deadline"
+    if p50 >= 0.9 * period_ms:
+        skip_if_starved({"report": rep, "load": max(load0, os.getloadavg()[0])})
+    assert p50 < 0.9 * period_ms, f"state -> tau p50 {p50} ms: the wait outlasted its deadline"
