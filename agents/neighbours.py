@@ -16,11 +16,28 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fleet.foundation.kinematics import eta_dot
+from fleet._numba_cache import njit
+from fleet.foundation.kinematics import eta_dot, eta_dot_tuple
 
 POLICIES = ("hold", "predict", "drop")
 #: the policies as the compiled loops take them (the engine's, `agents.sample.agent_sample_into`)
 POLICY_CODE = {"hold": 0, "predict": 1, "drop": 2}
+
+
+@njit(cache=True, inline="always")
+def stale_weight_into(kind: int, timeout: float, age: float, weight: float, eta: np.ndarray, nu: np.ndarray,
+                      known_eta: np.ndarray) -> float:
+    """The compiled loops' `NeighbourTable.view` of one heard neighbour: its pose sampled ``age``
+    s ago (eta, nu), its weight a_ij, the policy ``kind`` (`POLICY_CODE`) with its ``timeout`` (s).
+    known_eta (6,) holds eta already; under predict (age > 0, a_ij > 0) it is moved to
+    eta + age J(eta) nu. Returns the weight to use (0 under drop once age > timeout)."""
+    if kind == 1 and age > 0.0 and weight > 0:
+        ed = eta_dot_tuple(eta, nu)
+        for a in range(6):
+            known_eta[a] = eta[a] + age * ed[a]
+    elif kind == 2 and age > timeout:
+        return 0.0
+    return weight
 
 
 @dataclass(frozen=True)

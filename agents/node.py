@@ -202,13 +202,10 @@ class AgentNode:
 
     def _control(self, st: wire.VesselState) -> None:
         t = st.t
-        buf, tbl = self._buf, self.table
-        meas = buf.meas
-        meas[:6] = st.eta_meas
-        meas[6:] = st.nu_meas
-        agent_sample_into(self.state[0], self.gains[0], meas, tbl.eta, tbl.nu, tbl.t_sent, self.base_w, self._kind,
-                          self.policy.timeout, self.delta[0], self._b, self.traj, self.offsets[0], t, self.run.h,
-                          buf.ke, buf.kn, buf.w, buf.ref, buf.tau, buf.diag, buf.work)
+        buf = self._buf
+        buf.meas[:6] = st.eta_meas
+        buf.meas[6:] = st.nu_meas
+        self._sample(self.state[0], self.table, buf, t)
         tau, diag, w = buf.tau, buf.diag, buf.w
         payload = wire.encode(wire.Control(
             vessel=self.me + 1, step=st.step, t=t, tau=wire.vec(tau), formation_version=self.formation_version,
@@ -220,6 +217,13 @@ class AgentNode:
         if self.mode == "realtime" and st.wall > 0:
             self.latency.add(time.time() - st.wall)
         self._telemetry(st, tau, diag, w)
+
+    def _sample(self, state: np.ndarray, table: NeighbourTable, buf: SampleBuffers, t: float) -> None:
+        """This agent's control sample at t (s) on its measurement in ``buf.meas``: state advanced in
+        place, the outputs in ``buf`` (`agents.sample.agent_sample_into`)."""
+        agent_sample_into(state, self.gains[0], buf.meas, table.eta, table.nu, table.t_sent, self.base_w, self._kind,
+                          self.policy.timeout, self.delta[0], self._b, self.traj, self.offsets[0], t, self.run.h,
+                          buf.ke, buf.kn, buf.w, buf.ref, buf.tau, buf.diag, buf.work)
 
     def _telemetry(self, st, tau, diag, w) -> None:
         """This sample's Telemetry: on the telemetry key at ``--telemetry-hz`` (sim Hz in lockstep,
@@ -291,10 +295,7 @@ class AgentNode:
         buf = SampleBuffers(n=self.n)
         buf.meas[:6] = sc.eta0[self.me]
         buf.meas[6:] = sc.nu0[self.me]
-        tbl = NeighbourTable(n=self.n, me=self.me)
-        agent_sample_into(self.state[0].copy(), self.gains[0], buf.meas, tbl.eta, tbl.nu, tbl.t_sent, self.base_w,
-                          self._kind, self.policy.timeout, self.delta[0], self._b, self.traj, self.offsets[0], 0.0,
-                          self.run.h, buf.ke, buf.kn, buf.w, buf.ref, buf.tau, buf.diag, buf.work)
+        self._sample(self.state[0].copy(), NeighbourTable(n=self.n, me=self.me), buf, 0.0)
 
     def start(self) -> bool:
         self.warm_up()

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from agents.controllers import DIAG_SIZE, WORK_SIZE, agent_step_into
+from agents.neighbours import stale_weight_into
 from fleet._numba_cache import NO_REFCOUNT, njit
-from fleet.foundation.kinematics import eta_dot_tuple
 from fleet.foundation.reference_kernel import reference_eval_into
 
 
@@ -71,20 +71,11 @@ def agent_sample_into(
     and its derivatives; tau (6,) N / N m; diag (DIAG_SIZE,); work (WORK_SIZE,) is scratch."""
     n = t_sent.shape[0]
     for j in range(n):  # NeighbourTable.view
-        heard = np.isfinite(t_sent[j])
-        w[j] = base_w[j] if heard else 0.0
         for a in range(6):
             ke[j, a] = t_eta[j, a]
             kn[j, a] = t_nu[j, a]
-        if kind == 1:
-            age = t - t_sent[j]
-            if heard and age > 0.0 and base_w[j] > 0:
-                ed = eta_dot_tuple(t_eta[j], t_nu[j])
-                for a in range(6):
-                    ke[j, a] = t_eta[j, a] + age * ed[a]
-        elif kind == 2:
-            if t - t_sent[j] > timeout:
-                w[j] = 0.0
+        heard = np.isfinite(t_sent[j])  # never heard: left out (a_ij -> 0) under every policy
+        w[j] = stale_weight_into(kind, timeout, t - t_sent[j], base_w[j], t_eta[j], t_nu[j], ke[j]) if heard else 0.0
     reference_eval_into(traj, t, ref)  # reference_all_into for this vessel's row
     for c in range(6):
         ref[0, c] = ref[0, c] + offset[c]

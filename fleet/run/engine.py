@@ -26,11 +26,10 @@ import numpy as np
 
 from agents.controllers import (D_E, D_Z, DIAG_SIZE, S_THETA, S_VARTHETA, S_VHAT, WORK_SIZE, agent_step_into,
                                 controller_step)
-from agents.neighbours import POLICY_CODE, NeighbourTable, StalePolicy
+from agents.neighbours import POLICY_CODE, NeighbourTable, StalePolicy, stale_weight_into
 from fleet._numba_cache import NO_REFCOUNT, njit
 from fleet.run.closedloop import (DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all,  # noqa: F401  (re-exported)
                                   reference_all_into)
-from fleet.foundation.kinematics import eta_dot_tuple
 from fleet.run.linkplan import compile_links
 from fleet.run.outages import outages_of
 from fleet.foundation.reference import pack
@@ -106,15 +105,7 @@ def _neighbour_view_into(k, t, h, i, ptr, idx, wts, link, newest, mhist, hist, k
         for a in range(6):
             ke[c, a] = row[a]
             kn[c, a] = row[6 + a]
-        w[c] = wts[q]
-        if kind != 0:
-            age = t - s * h
-            if kind == 1 and age > 0.0 and wts[q] > 0:
-                ed = eta_dot_tuple(row[:6], row[6:])
-                for a in range(6):
-                    ke[c, a] = row[a] + age * ed[a]
-            elif kind == 2 and age > timeout:
-                w[c] = 0.0
+        w[c] = stale_weight_into(kind, timeout, t - s * h, wts[q], row[:6], row[6:], ke[c])
     return deg
 
 
