@@ -18,6 +18,7 @@ step its acknowledgement reports), so runs without acoustic links carry no extra
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 
@@ -34,6 +35,9 @@ STATS_PERIOD_S = 0.2
 #: realtime: s the loop sleeps at most while no delivery is due (a stop, a config, the link stats
 #: wait that long at most); poses and hand-overs wake it as they come
 IDLE_WAIT_S = 0.05
+#: the same in a realtime hub, where the plant's thread runs a turn at every sample (`take_states`):
+#: the loop is left the deliveries a link holds back (it is woken for them) and the time between runs
+HUB_IDLE_WAIT_S = 0.25
 #: lockstep: how long the node waits for the plant's states of a step before using the last known positions
 STATE_WAIT_S = 5.0
 
@@ -107,6 +111,10 @@ class NetemNode:
         self.lose = lose_once_from_env(role="netem")
         self.pending_cfg: list[wire.NetemConfig] = []
         self.last_stats = 0.0
+        # realtime: the bus's clock (time.monotonic() s at its 0), set by `start`; and the lock of a
+        # turn (the links, the bundles), which a hub's plant thread takes too (`take_states`)
+        self._t0: float | None = None
+        self._turn_lock = threading.Lock()
         self.k = 0
         self.t = 0.0
         # the scenario's [[faults]] link entries, applied as the engine's ScheduledLinks does: before
@@ -187,9 +195,20 @@ class NetemNode:
         wall = time.time()
         poses = [wire.pose_of(st, wall=wall) for st in states]
         if not again:  # the step whole: poses, states (lockstep: members and positions too)
-            if self.mode == "realtime" and self.state_sub is not None:  # the newest positions (acoustic)
-                for st in states:
-                    self.state_in.put("", st)
+            if self.mode == "realtime":
+                if self.state_sub is not None:  # the newest positions (acoustic)
+                    for st in states:
+                        self.state_in.put("", st)
+                # the turn in this thread: a thread wake-up and GIL hand-overs less per sample. The
+                # netem thread keeps the deliveries that a link holds back (a delay): woken when
+                # any is in flight, it waits for the earliest
+                assert self._t0 is not None  # (start() has run: the plant waits for this node's token)
+                with self._turn_lock:
+                    self._turn_realtime([("", (step, poses, states))], now=time.monotonic() - self._t0)
+                    held = self.bus.next_arrival() is not None
+                if held:
+                    self.tx_in.put("", None)
+                return
             self.tx_in.put("", (step, poses, states))
             return
         for p in poses:
@@ -273,6 +292,7 @@ class NetemNode:
 
     def start(self) -> bool:
         ok = wait_matching(self.rx_pubs, timeout=self.opts.start_timeout, stop=self.stop)
+        self._t0 = time.monotonic()  # (before the token: a hub's plant starts when it sees it)
         self.s.liveliness().declare_token(keys.liveliness(run=self.rid, role="netem", ident=0))
         return ok
 
@@ -382,50 +402,64 @@ class NetemNode:
         return True
 
     def run_realtime(self) -> int:
-        t0 = time.monotonic()
+        """The realtime loop: each turn takes the poses that came (or, in a hub, the plant's states
+        handed over), delivers what the links let through by now, and sleeps until the earliest
+        message a link holds back (IDLE_WAIT_S at most: configs, statistics; HUB_IDLE_WAIT_S in a hub)."""
+        if self._t0 is None:
+            self._t0 = time.monotonic()
+        t0 = self._t0
+        idle = HUB_IDLE_WAIT_S if self.poses_in_process else IDLE_WAIT_S
         while not self.stop:
-            nxt = self.bus.next_arrival()
+            with self._turn_lock:
+                nxt = self.bus.next_arrival()
             now = time.monotonic() - t0
-            timeout = IDLE_WAIT_S if nxt is None else min(IDLE_WAIT_S, max(0.0, nxt - now))
+            timeout = idle if nxt is None else min(idle, max(0.0, nxt - now))
             item = self.tx_in.get(timeout=timeout)
             items = ([item] if item is not None else []) + self.tx_in.drain(limit=INGRESS_LIMIT)
             if len(items) > INGRESS_LIMIT:  # (the one taken before the drain)
                 self.tx_in.shed += 1
                 del items[0]
-            now = time.monotonic() - t0
-            self.t = now
-            if self.state_sub is not None:
-                self._drain_states(lockstep=False)
-                self.bus.set_positions(positions=self.positions)
-            served: list[wire.VesselState] = []  # the hub's agents' states handed over since the last turn
-            for _, payload in items:
-                if isinstance(payload, tuple):  # (step, poses, states) from the plant (take_states)
-                    batch = payload[1]
-                    served.extend(st for st in payload[2] if 1 <= st.vessel <= self.n)
-                else:
-                    p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
-                    batch = [] if p is None else [p]
-                for p in batch:
-                    if 1 <= p.src <= self.n:
-                        self.k = max(self.k, p.step)
-                        self._faults_due(sim_t=self.k * self.run.h, bus_t=now)
-                        self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
-            live = {a - 1 for a in self.live.agents()}
-            self._configs(step=None, t=now, positions_ok=self.state_sub is not None and live <= self.fresh)
-            for st in served:  # every state its own bundle (two of one agent if this turn came late:
-                dst = st.vessel - 1  # the agent, not this node, keeps the newest, as from the plant's key)
-                poses = tuple(d.payload[2] for d in self.bus.deliver(dst=dst, t=now))
-                self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(dst=st.vessel, step=st.step, t=st.t, poses=poses,
-                                                                  state=st)))
-            for dst in range(self.n):
-                ds = self.bus.deliver(dst=dst, t=now)
-                if ds:
-                    poses = tuple(d.payload[2] for d in ds)
-                    self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(
-                        dst=dst + 1, step=max(p.step for p in poses), t=max(p.t for p in poses), poses=poses)))
-            self._stats()
+            with self._turn_lock:
+                self._turn_realtime(items, now=time.monotonic() - t0)
         self._stats(force=True)
         return 0
+
+    def _turn_realtime(self, items: list, *, now: float) -> None:
+        """One realtime turn at bus time ``now`` (s): ``items`` are (key, payload) of the tx inbox,
+        a payload a Pose's bytes, a hub's (step, poses, states) or None (a wake-up). Under the turn lock."""
+        self.t = now
+        if self.state_sub is not None:
+            self._drain_states(lockstep=False)
+            self.bus.set_positions(positions=self.positions)
+        served: list[wire.VesselState] = []  # the hub's agents' states handed over since the last turn
+        for _, payload in items:
+            if payload is None:
+                continue
+            if isinstance(payload, tuple):  # (step, poses, states) from the plant (take_states)
+                batch = payload[1]
+                served.extend(st for st in payload[2] if 1 <= st.vessel <= self.n)
+            else:
+                p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
+                batch = [] if p is None else [p]
+            for p in batch:
+                if 1 <= p.src <= self.n:
+                    self.k = max(self.k, p.step)
+                    self._faults_due(sim_t=self.k * self.run.h, bus_t=now)
+                    self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
+        live = {a - 1 for a in self.live.agents()}
+        self._configs(step=None, t=now, positions_ok=self.state_sub is not None and live <= self.fresh)
+        for st in served:  # every state its own bundle (two of one agent if this turn came late:
+            dst = st.vessel - 1  # the agent, not this node, keeps the newest, as from the plant's key)
+            poses = tuple(d.payload[2] for d in self.bus.deliver(dst=dst, t=now))
+            self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(dst=st.vessel, step=st.step, t=st.t, poses=poses,
+                                                              state=st)))
+        for dst in range(self.n):
+            ds = self.bus.deliver(dst=dst, t=now)
+            if ds:
+                poses = tuple(d.payload[2] for d in ds)
+                self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(
+                    dst=dst + 1, step=max(p.step for p in poses), t=max(p.t for p in poses), poses=poses)))
+        self._stats()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,15 +23,20 @@ from collections.abc import Callable
 import numpy as np
 
 from fleet.transport import keys, wire
-from fleet.run.closedloop import DIVERGENCE_LIMIT, InputDelay, check_divergence, measure, reference_all_into
+from fleet.run.closedloop import DIVERGENCE_LIMIT, InputDelay, measure, plant_sample_into
 from fleet.transport.nodeutil import LiveSet, StopFlag, dump_stacks_on_signal, lose_once_from_env, wait_matching
 from fleet.run.nodeoptions import NodeOptions, node_parser
 from fleet.run.outages import outages_of
 from fleet.foundation.reference import pack
 from fleet.run.runspec import run_info_of, run_spec_from_args
 from fleet.run.scenario import ScenarioError, node_faults, parse_scenario, read_scenario_text
-from fleet.transport.session import MatchingFlag, config_from_args, declare_lockstep_publisher, open_session
-from plant.integrate import rk4_hold_into, saturate_into
+from fleet.transport.session import (
+    ChannelInbox,
+    MatchingFlag,
+    config_from_args,
+    declare_lockstep_publisher,
+    open_session,
+)
 from plant.noise import SensorNoise, draw_fleet
 from plant.vectors import DISTURBANCE
 
@@ -67,11 +72,19 @@ class PlantNode:
         self.dist = run.dist.copy()
         self.dist_amp0 = run.dist[DISTURBANCE.slice("amplitude")].copy()
         self.traj = pack(sc.trajectory)
-        self.ctrl_in = wire.CountingInbox()  # (lockstep: a step's taus wake the loop once)
         self.cmd_in = wire.FifoInbox()
         self.ctrl_dec = wire.Decoder(wire.Control)
         self.cmd_dec = wire.Decoder(wire.Command)
-        self.s.declare_subscriber(keys.all_vessels(run=self.rid, leaf="tau"), self.ctrl_in)
+        tau_key = keys.all_vessels(run=self.rid, leaf="tau")
+        self.ctrl_in: wire.CountingInbox | None = None
+        self.tau_channel: ChannelInbox | None = None
+        if self.mode == "lockstep":  # a step's taus wake the loop once
+            self.ctrl_in = wire.CountingInbox()
+            self.s.declare_subscriber(tau_key, self.ctrl_in)
+        else:  # realtime: the taus wait in zenoh's ring, taken at the tick (no Python callback per tau);
+            # the newest tau of each agent is what counts, so a full ring drops the oldest
+            self.tau_channel = ChannelInbox(session, tau_key, capacity=max(256, 32 * n), ring=True,
+                                            wake_key=keys.control(run=self.rid, vessel=1))
         self.s.declare_subscriber(keys.command(run=self.rid), self.cmd_in)
         self.live = LiveSet(session, run=self.rid)
         self.pubs = [declare_lockstep_publisher(session, keys.plant_state(run=self.rid, vessel=i + 1)) for i in range(n)]
@@ -139,8 +152,20 @@ class PlantNode:
         query.reply(keys.run_info(run=self.rid), self.info_payload)
 
     def _drain(self, timeout: float, *, want: int = 1) -> None:
-        """Take the taus and commands that came, waiting up to ``timeout`` s for ``want`` taus."""
-        for key, payload in self.ctrl_in.take(want=want, timeout=timeout):
+        """Take the taus and commands that came, waiting up to ``timeout`` s for ``want`` taus
+        (realtime: for one tau, or ``timeout`` whole with ``want=UNTIL_TIMEOUT``)."""
+        ch = self.tau_channel
+        if ch is None:
+            payloads = [p for _, p in self.ctrl_in.take(want=want, timeout=timeout)]
+        elif timeout <= 0.0:
+            payloads = ch.drain()
+        elif want == UNTIL_TIMEOUT:  # (a plain sleep: the cheapest timed wait, 17-28 us of CPU here
+            time.sleep(timeout)          # against 33-71 for a lock's or an Event's; the loop looks at its stop flag)
+            payloads = ch.drain()
+        else:
+            first = ch.get_until(time.monotonic() + timeout)
+            payloads = ch.drain() if first is None else [first, *ch.drain()]
+        for payload in payloads:
             msg = self.ctrl_dec.decode(payload)
             if msg is None or not 1 <= msg.vessel <= self.n:
                 if msg is not None:
@@ -316,13 +341,11 @@ class PlantNode:
         """Call the compiled steps once (numba loads its cache on the first call) before going live."""
         run, p = self.run, self.run.plant
         tau = np.zeros((self.n, 6))
-        ref = self._ref
-        reference_all_into(self.traj, run.offsets, 0.0, ref)
-        check_divergence(self.x, tau, ref, DIVERGENCE_LIMIT)
         measure(self.x, np.zeros_like(self.x))
-        saturate_into(tau, p.tau_max, self._limited)
-        rk4_hold_into(0.0, self.x.copy(), self._limited, run.h / run.substeps, run.substeps, p.m_diag, p.d_diag,
-                      p.restoring, self.dist, run.current, self._stages)
+        rec = np.empty((1, self.n, 6))
+        plant_sample_into(self.x.copy(), tau, tau, self.traj, run.offsets, 0.0, self._ref, rec, rec, rec, rec, rec, 0,
+                          DIVERGENCE_LIMIT, True, p.tau_max, self._limited, run.h / run.substeps, run.substeps,
+                          p.m_diag, p.d_diag, p.restoring, self.dist, run.current, self._stages)
 
     def run_loop(self) -> int:
         self.started = False
@@ -339,6 +362,7 @@ class PlantNode:
         pace_period = h / pace if paced else 0.0
         cap = steps  # with --forever: a ring buffer of the last t_end seconds
         rec = {k: np.full((cap, n, 6), np.nan) for k in ("eta", "nu", "tau", "v_hat", "eta_d")}
+        rec_eta, rec_nu, rec_tau, rec_v_hat, rec_eta_d = rec["eta"], rec["nu"], rec["tau"], rec["v_hat"], rec["eta_d"]
         p = run.plant
         k = 0
         t_wall0 = time.perf_counter()
@@ -403,22 +427,14 @@ class PlantNode:
             for i in (*self.dead, *self.out):
                 tau[i] = 0.0
             tau = self.input_delay.push(k=k, tau=tau)  # --input-delay d: the tau of sample k - d acts
-            ref = self._ref
-            reference_all_into(self.traj, run.offsets, t, ref)
-            r = k % cap
-            rec["eta"][r] = self.x[:, :6]
-            rec["nu"][r] = self.x[:, 6:]
-            rec["tau"][r] = tau
-            rec["v_hat"][r] = vhat
-            rec["eta_d"][r] = ref[:, 0]
-            if check_divergence(self.x, tau, ref, DIVERGENCE_LIMIT):
+            # reference, record, divergence check, saturation and RK4 in one compiled call (in place)
+            if plant_sample_into(self.x, tau, vhat, self.traj, run.offsets, t, self._ref, rec_eta, rec_nu, rec_tau,
+                                 rec_v_hat, rec_eta_d, k % cap, DIVERGENCE_LIMIT, not self.paused, p.tau_max,
+                                 self._limited, h_sub, substeps, p.m_diag, p.d_diag, p.restoring, self.dist,
+                                 run.current, self._stages):
                 diverged = True
                 k += 1
                 break
-            if not self.paused:
-                saturate_into(tau, p.tau_max, self._limited)  # (rk4_hold's arithmetic, in place: no allocation)
-                rk4_hold_into(t, self.x, self._limited, h_sub, substeps, p.m_diag, p.d_diag, p.restoring, self.dist,
-                              run.current, self._stages)
             k += 1
         wall = time.perf_counter() - t_wall0
         if self.resent:

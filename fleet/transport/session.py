@@ -568,10 +568,16 @@ class ChannelInbox:
     #: the attachment of the wake-up :meth:`get_until` puts at its deadline
     ALARM = b"fleet-alarm"
 
-    def __init__(self, session: Any, key: str, *, capacity: int = 256) -> None:
+    def __init__(self, session: Any, key: str, *, capacity: int = 256, ring: bool = False,
+                 wake_key: str | None = None) -> None:
+        """``ring``: a ``zenoh.handlers.RingChannel`` instead, which never blocks zenoh's rx thread
+        and, full, drops the oldest sample for a new one (for traffic where the newest matters: a
+        realtime plant's taus). ``wake_key``: a key without wildcards that ``key`` matches, for the
+        wake-ups, when ``key`` has wildcards (zenoh puts on no wildcard key)."""
         self._session = session
-        self._key = key
-        self.sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._key = key if wake_key is None else wake_key
+        handler = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
+        self.sub = session.declare_subscriber(key, handler)
         self._alarm: _Alarm | None = None
 
     def get(self) -> bytes | None:
