@@ -38,7 +38,8 @@ from collections.abc import Sequence
 PRELOAD = ("agents.node", "plant.node", "netem.node", "fleet.nodes.record_node", "fleet.apps.cli")
 #: how long a spawn waits for the server to be ready (its imports), s
 READY_TIMEOUT_S = 60.0
-#: how often the server looks for exited children, s
+#: how often the server looks for exited children, s, where it cannot wait for them (no pidfd:
+#: Linux < 5.3); with pidfds it sleeps until a request or an exit
 REAP_PERIOD_S = 0.02
 PR_SET_PDEATHSIG = 1
 
@@ -166,14 +167,16 @@ def _serve(req_r: int, resp_w: int, title: str, *, launcher_pid: int) -> None:
     me = os.getpid()
     buf = b""
     children: set[int] = set()
+    pidfds: dict[int, int] = {}  # child pid -> its pidfd (readable once the child has exited)
+    polled = False  # a child without a pidfd: look for exits every REAP_PERIOD_S
     open_ = True
     while open_ or children:
-        if open_:
-            ready, _, _ = select.select([req_r], [], [], REAP_PERIOD_S)
-        else:
-            ready = []
+        fds = ([req_r] if open_ else []) + list(pidfds.values())
+        timeout = REAP_PERIOD_S if polled or not fds else None
+        ready, _, _ = select.select(fds, [], [], timeout) if fds else ([], [], [])
+        if not fds:
             time.sleep(REAP_PERIOD_S)
-        if ready:
+        if req_r in ready:
             chunk = os.read(req_r, 65536)
             if not chunk:
                 open_ = False  # the launcher is done: wait for the children it is stopping
@@ -185,8 +188,14 @@ def _serve(req_r: int, resp_w: int, title: str, *, launcher_pid: int) -> None:
                 sys.stderr.flush()
                 pid = os.fork()
                 if pid == 0:
+                    for fd in pidfds.values():
+                        os.close(fd)
                     _child(req, server_pid=me)
                 children.add(pid)
+                try:
+                    pidfds[pid] = os.pidfd_open(pid)
+                except (AttributeError, OSError):  # (a kernel without pidfds)
+                    polled = True
                 _send(resp_w, {"id": req["id"], "pid": pid})
         while children:
             try:
@@ -197,6 +206,9 @@ def _serve(req_r: int, resp_w: int, title: str, *, launcher_pid: int) -> None:
             if pid == 0:
                 break
             children.discard(pid)
+            fd = pidfds.pop(pid, None)
+            if fd is not None:
+                os.close(fd)
             try:
                 _send(resp_w, {"exit": pid, "code": os.waitstatus_to_exitcode(status)})
             except OSError:  # the launcher is gone
