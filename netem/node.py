@@ -446,14 +446,17 @@ class NetemNode:
                     self.k = max(self.k, p.step)
                     self._faults_due(sim_t=self.k * self.run.h, bus_t=now)
                     self.bus.publish(src=p.src - 1, t=now, payload=(None, None, p))
-        live = {a - 1 for a in self.live.agents()}
-        self._configs(step=None, t=now, positions_ok=self.state_sub is not None and live <= self.fresh)
+        positions_ok = self.state_sub is not None and {a - 1 for a in self.live.agents()} <= self.fresh
+        self._configs(step=None, t=now, positions_ok=positions_ok)
         for st in served:  # every state its own bundle (two of one agent if this turn came late:
             dst = st.vessel - 1  # the agent, not this node, keeps the newest, as from the plant's key)
             poses = tuple(d.payload[2] for d in self.bus.deliver(dst=dst, t=now))
             self.rx_pubs[dst].put(wire.encode(wire.PoseBundle(dst=st.vessel, step=st.step, t=st.t, poses=poses,
                                                               state=st)))
+        bundled = {st.vessel - 1 for st in served}  # (their links have delivered everything due by now)
         for dst in range(self.n):
+            if dst in bundled:
+                continue
             ds = self.bus.deliver(dst=dst, t=now)
             if ds:
                 poses = tuple(d.payload[2] for d in ds)
