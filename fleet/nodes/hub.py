@@ -16,7 +16,10 @@ so the plant hands the netem node each step's states in process (`NetemNode.take
 netem node makes the poses itself instead of reading the agents' tx keys. In lockstep each bundle
 then carries its agent's state (`wire.PoseBundle.state`): a step is two legs, bundle -> agent and
 tau -> hub, and the agents the plant serves at a step are its members. In realtime the poses enter
-the links when the plant publishes. The agents' poses and the plant's states still go out, for the
+the links when the plant publishes, and the plant's thread runs that netem turn itself (the
+bundles of the sample; `NetemNode.take_states`, under the netem node's turn lock), so no thread
+wakes per sample to make them: the netem thread keeps what a link holds back (a delay) and the
+time between runs. The agents' poses and the plant's states still go out, for the
 viewer and the recorder, while one subscribes (`fleet.transport.session.MatchingFlag`).
 
 When ready it prints ``router listening on ENDPOINT`` (flushed), as `fleet.transport.router` does,
