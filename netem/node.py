@@ -115,6 +115,10 @@ class NetemNode:
         # turn (the links, the bundles), which a hub's plant thread takes too (`take_states`)
         self._t0: float | None = None
         self._turn_lock = threading.Lock()
+        # lockstep: step -> agent index -> its pose, held until the step closes; and (poses_in_process)
+        # step -> the agents the plant served at it
+        self._held: dict[int, dict[int, wire.Pose]] = {}
+        self._served: dict[int, set[int]] = {}
         self.k = 0
         self.t = 0.0
         # the scenario's [[faults]] link entries, applied as the engine's ScheduledLinks does: before
@@ -191,28 +195,32 @@ class NetemNode:
         pose). In realtime the poses enter the links at the wall time of the hand-over: the
         vessel's measurement goes out when it is made, as long as the plant serves the vessel; and
         each served agent's state goes out in the bundle of what its links deliver then (one message
-        per agent and sample, `run_realtime`)."""
+        per agent and sample, `run_realtime`). Either way the turn runs here, in the plant's thread,
+        under the turn lock (`_turn_lockstep`, `_turn_realtime`): no thread wakes per step to make
+        the bundles."""
         wall = time.time()
         poses = [wire.pose_of(st, wall=wall) for st in states]
-        if not again:  # the step whole: poses, states (lockstep: members and positions too)
-            if self.mode == "realtime":
-                if self.state_sub is not None:  # the newest positions (acoustic)
-                    for st in states:
-                        self.state_in.put("", st)
-                # the turn in this thread: a thread wake-up and GIL hand-overs less per sample. The
-                # netem thread keeps the deliveries that a link holds back (a delay): woken when
-                # any is in flight, it waits for the earliest
-                assert self._t0 is not None  # (start() has run: the plant waits for this node's token)
-                with self._turn_lock:
-                    self._turn_realtime([("", (step, poses, states))], now=time.monotonic() - self._t0)
-                    held = self.bus.next_arrival() is not None
-                if held:
-                    self.tx_in.put("", None)
-                return
-            self.tx_in.put("", (step, poses, states))
+        if self.mode == "lockstep":  # the turn in this thread, in the order the plant calls (a pose sent
+            # again must be taken before the next step closes): a thread wake-up less per step
+            with self._turn_lock:
+                self._turn_lockstep([("", p) for p in poses] if again else [("", (step, poses, states))])
             return
-        for p in poses:
-            self.tx_in.put("", p)
+        if again:  # (the plant sends states again in lockstep only)
+            for p in poses:
+                self.tx_in.put("", p)
+            return
+        if self.state_sub is not None:  # the newest positions (acoustic)
+            for st in states:
+                self.state_in.put("", st)
+        # realtime: the turn in this thread too, a thread wake-up and GIL hand-overs less per sample;
+        # the netem thread keeps the deliveries that a link holds back (a delay): woken when any is
+        # in flight, it waits for the earliest
+        assert self._t0 is not None  # (start() has run: the plant waits for this node's token)
+        with self._turn_lock:
+            self._turn_realtime([("", (step, poses, states))], now=time.monotonic() - self._t0)
+            held = self.bus.next_arrival() is not None
+        if held:
+            self.tx_in.put("", None)
 
     def _makes_acoustic(self, text: str) -> bool:
         """Would the live update ``text`` make a link acoustic (while none is now)?"""
@@ -322,71 +330,79 @@ class NetemNode:
         self.rx_pubs[a].put(payload)
 
     def run_lockstep(self) -> int:
-        h = self.run.h
-        held: dict[int, dict[int, wire.Pose]] = {}
-        served: dict[int, set[int]] = {}  # poses_in_process: step -> the agents the plant served at it
+        """The lockstep loop: a turn per batch of what came (`_turn_lockstep`). In a hub the plant's
+        thread runs the turns itself (`take_states`) and this loop only keeps the statistics going."""
         while not self.stop:
             item = self.tx_in.get(timeout=0.05)
             items = ([item] if item is not None else []) + self.tx_in.drain()
-            for _, payload in items:
-                if isinstance(payload, tuple):  # in process (take_states): a step, its served agents' poses
-                    step, poses, states = payload
-                    served[step] = {p.src - 1 for p in poses}
-                    held[step] = {p.src - 1: p for p in poses}
-                    self.step_states[step] = {st.vessel - 1: st for st in states}
-                    if self.state_sub is not None and step >= self.k:  # true positions (acoustic links)
-                        self.states[step] = {st.vessel - 1: (st.eta[0], st.eta[1], st.eta[2]) for st in states}
-                    continue
-                p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
-                if p is None or not 1 <= p.src <= self.n:
-                    continue
-                if p.step >= self.k:
-                    held.setdefault(p.step, {})[p.src - 1] = p
-                elif (sent := self.sent_bundles.get(p.src - 1)) is not None and sent[0] == p.step:
-                    # a pose repeated for a step already delivered: the agent never got its bundle (lost)
-                    self.rx_pubs[p.src - 1].put(sent[1])
-                    self.repeats += 1
-                else:
-                    self._late_member(p.src - 1, p.step)
-            self._drain_states(lockstep=True)
-            while not self.stop:
-                got = held.get(self.k, {})
-                if self.poses_in_process:
-                    if self.k not in served:
-                        break
-                    live = served.pop(self.k)  # maybe none: every agent lost, the plant steps on
-                else:
-                    live = self._members(self.k)
-                    if not live or not live <= set(got):
-                        break
-                have = self.state_sub is not None and live <= set(self.states.get(self.k, {}))
-                if self.state_sub is not None and not have:
-                    self._drain_states(lockstep=True)  # the plant published them before the agents answered
-                    have = live <= set(self.states.get(self.k, {}))
-                    if not have and not self._give_up_waiting_for_states():
-                        if self.poses_in_process:
-                            served[self.k] = live  # still this step's members when it closes
-                        break
-                self.state_wait_since = None
-                t = self.k * h
-                self.t = t
-                if self.state_sub is not None:
-                    self._positions_of_step(self.k)
-                self._configs(step=self.k, t=t, positions_ok=have)
-                self._faults_due(sim_t=t, bus_t=t)
-                for src in sorted(got):
-                    p = got[src]
-                    self.bus.publish(src=src, t=p.t, payload=(None, None, p))  # (a bundle carries the Pose)
-                for dst in sorted(live):
-                    self._bundle(dst, self.k, t)
-                held.pop(self.k, None)
-                self.step_states.pop(self.k, None)
-                self.k += 1
-                if self.k == self.run.steps:
-                    self._stats(force=True)
-            self._stats()
+            with self._turn_lock:
+                self._turn_lockstep(items)
         self._stats(force=True)
         return 0
+
+    def _turn_lockstep(self, items: list) -> None:
+        """Lockstep: take ``items`` ((key, payload) of the tx inbox: a Pose's bytes, a hub's Pose or
+        (step, poses, states)), then close every step whose poses (and, for acoustic links, true
+        positions) are all here: its links deliver and each member gets its bundle. Under the turn lock."""
+        h = self.run.h
+        held, served = self._held, self._served
+        for _, payload in items:
+            if isinstance(payload, tuple):  # in process (take_states): a step, its served agents' poses
+                step, poses, states = payload
+                served[step] = {p.src - 1 for p in poses}
+                held[step] = {p.src - 1: p for p in poses}
+                self.step_states[step] = {st.vessel - 1: st for st in states}
+                if self.state_sub is not None and step >= self.k:  # true positions (acoustic links)
+                    self.states[step] = {st.vessel - 1: (st.eta[0], st.eta[1], st.eta[2]) for st in states}
+                continue
+            p = payload if isinstance(payload, wire.Pose) else self.tx_dec.decode(payload)
+            if p is None or not 1 <= p.src <= self.n:
+                continue
+            if p.step >= self.k:
+                held.setdefault(p.step, {})[p.src - 1] = p
+            elif (sent := self.sent_bundles.get(p.src - 1)) is not None and sent[0] == p.step:
+                # a pose repeated for a step already delivered: the agent never got its bundle (lost)
+                self.rx_pubs[p.src - 1].put(sent[1])
+                self.repeats += 1
+            else:
+                self._late_member(p.src - 1, p.step)
+        self._drain_states(lockstep=True)
+        while not self.stop:
+            got = held.get(self.k, {})
+            if self.poses_in_process:
+                if self.k not in served:
+                    break
+                live = served.pop(self.k)  # maybe none: every agent lost, the plant steps on
+            else:
+                live = self._members(self.k)
+                if not live or not live <= set(got):
+                    break
+            have = self.state_sub is not None and live <= set(self.states.get(self.k, {}))
+            if self.state_sub is not None and not have:
+                self._drain_states(lockstep=True)  # the plant published them before the agents answered
+                have = live <= set(self.states.get(self.k, {}))
+                if not have and not self._give_up_waiting_for_states():
+                    if self.poses_in_process:
+                        served[self.k] = live  # still this step's members when it closes
+                    break
+            self.state_wait_since = None
+            t = self.k * h
+            self.t = t
+            if self.state_sub is not None:
+                self._positions_of_step(self.k)
+            self._configs(step=self.k, t=t, positions_ok=have)
+            self._faults_due(sim_t=t, bus_t=t)
+            for src in sorted(got):
+                p = got[src]
+                self.bus.publish(src=src, t=p.t, payload=(None, None, p))  # (a bundle carries the Pose)
+            for dst in sorted(live):
+                self._bundle(dst, self.k, t)
+            held.pop(self.k, None)
+            self.step_states.pop(self.k, None)
+            self.k += 1
+            if self.k == self.run.steps:
+                self._stats(force=True)
+        self._stats()
 
     def _give_up_waiting_for_states(self) -> bool:
         """Lockstep: true (carry on with the last known positions, and say so) after STATE_WAIT_S

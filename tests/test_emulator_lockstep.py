@@ -514,13 +514,17 @@ def test_live_set_all_acoustic_equals_the_engine(tmp_path, at_step):
 
     from fleet.apps.cli import stale_from_run
 
-    # 12 s simulated (~4 s of wall time): the CLI (a fresh interpreter) has time to connect before step 600
-    args = ["--t-end", "12", "--control-rate", "100", "--seed", "7", "--case", "noise", "--netem", "delay 10ms"]
+    # 12 s simulated, paced to real time (the same steps, later): the CLI (a fresh interpreter) has 6 s to
+    # connect before step 600 and 11 s before 1100, however fast the run would go (unpaced it took 4-6 s
+    # of wall time in all, and failed once beside the rest of the suite); the CLI waits up to 30 s for
+    # the ack of step 600 (its default 5 s is less than the 6 s to it)
+    args = ["--t-end", "12", "--control-rate", "100", "--seed", "7", "--case", "noise", "--netem", "delay 10ms",
+            "--pace", "1"]
     words = ACOUSTIC.split()
     with fleet_run([str(PAPER), *args, "--json", "--trace", str(tmp_path / "run.npz")], tmp_path, tag="ls-live-ac") as fr:
         fr.wait_ready()
-        p = subprocess.run(FLEET + ["netem", "set", "--run", fr.run_id, "--connect", fr.endpoint, *at_step,
-                                    "all", *words], capture_output=True, text=True, timeout=60, cwd=str(REPO),
+        p = subprocess.run(FLEET + ["netem", "set", "--run", fr.run_id, "--connect", fr.endpoint, "--timeout", "30",
+                                    *at_step, "all", *words], capture_output=True, text=True, timeout=60, cwd=str(REPO),
                            stdin=subprocess.DEVNULL)
         rc = fr.wait(timeout=120)
     assert rc == 0, fr.diagnostics()
