@@ -215,7 +215,8 @@ class NetemNode:
         # realtime: the turn in this thread too, a thread wake-up and GIL hand-overs less per sample;
         # the netem thread keeps the deliveries that a link holds back (a delay): woken when any is
         # in flight, it waits for the earliest
-        assert self._t0 is not None  # (start() has run: the plant waits for this node's token)
+        if self._t0 is None:  # (never here: start() has run, the plant waits for this node's token)
+            self._t0 = time.monotonic()
         with self._turn_lock:
             self._turn_realtime([("", (step, poses, states))], now=time.monotonic() - self._t0)
             held = self.bus.next_arrival() is not None
