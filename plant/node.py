@@ -159,8 +159,10 @@ class PlantNode:
             payloads = [p for _, p in self.ctrl_in.take(want=want, timeout=timeout)]
         elif timeout <= 0.0:
             payloads = ch.drain()
-        elif want == UNTIL_TIMEOUT:  # (a plain sleep: the cheapest timed wait, 17-28 us of CPU here
-            time.sleep(timeout)          # against 33-71 for a lock's or an Event's; the loop looks at its stop flag)
+        elif want == UNTIL_TIMEOUT:
+            # a plain sleep, the cheapest timed wait (17-28 us of CPU here against 33-71 for a lock's
+            # or an Event's); the caller looks at its stop flag between sleeps of 50 ms at most
+            time.sleep(timeout)
             payloads = ch.drain()
         else:
             first = ch.get_until(time.monotonic() + timeout)
