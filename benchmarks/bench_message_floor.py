@@ -30,6 +30,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -48,6 +49,17 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _recv_exact(sock: socket.socket) -> bytes:
+    """One PAYLOAD-byte message (a stream: it may come in pieces); RuntimeError if the peer closed."""
+    m = b""
+    while len(m) < PAYLOAD:
+        chunk = sock.recv(PAYLOAD - len(m))
+        if not chunk:
+            raise RuntimeError("the other process closed the connection")
+        m += chunk
+    return m
+
+
 # --------------------------------------------------------------------------- echo processes
 
 
@@ -58,10 +70,7 @@ def echo_tcp(port: int, messages: int) -> None:
     for i in range(messages):
         if i == WARM:
             cpu0 = _cpu_s()
-        m = c.recv(PAYLOAD)
-        while len(m) < PAYLOAD:  # (a stream: one message may come in pieces)
-            m += c.recv(PAYLOAD - len(m))
-        c.sendall(m)
+        c.sendall(_recv_exact(c))
     print(f"cpu {_cpu_s() - cpu0!r}", flush=True)
     c.close()
 
@@ -135,12 +144,7 @@ def round_tcp(messages: int, period: float) -> dict:
         s, _ = srv.accept()
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
-        def recv() -> None:
-            got = 0
-            while got < PAYLOAD:
-                got += len(s.recv(PAYLOAD - got))
-
-        rtt, cpu = _paced(s.sendall, recv, messages=messages, period=period)
+        rtt, cpu = _paced(s.sendall, lambda: _recv_exact(s), messages=messages, period=period)
         echo = _child_cpu(proc)
         s.close()
     finally:
@@ -174,7 +178,24 @@ def round_zenoh(messages: int, period: float) -> dict:
                 if time.monotonic() > deadline:
                     raise RuntimeError("the zenoh echo process's subscriber was not seen in 10 s")
                 time.sleep(0.01)
-            rtt, cpu = _paced(pub.put, inbox.get, messages=messages, period=period)
+            done = threading.Event()
+
+            def watch() -> None:  # a dead echo process: the blocked get returns (None)
+                while not done.wait(0.5):
+                    if proc.poll() is not None:
+                        inbox.wake()
+                        return
+
+            threading.Thread(target=watch, daemon=True).start()
+
+            def recv() -> None:
+                if inbox.get() is None:
+                    raise RuntimeError(f"the zenoh echo process exited (code {proc.poll()})")
+
+            try:
+                rtt, cpu = _paced(pub.put, recv, messages=messages, period=period)
+            finally:
+                done.set()
             echo = _child_cpu(proc)
         finally:
             if proc.poll() is None:
