@@ -324,14 +324,18 @@ def test_channel_inbox_delivers_in_order_and_a_wake_up_stays_in_its_session(rout
     key = keys.pose_rx(run="test", vessel=3)
     with client(ep) as a, client(ep) as b:
         inbox = ChannelInbox(b, key)
+        pub = declare_lockstep_publisher(a, key)
+        wait_until(lambda: pub.matching_status.matching, 5, "publisher matching")  # b's subscriber, routed
+        # a's own subscriber only now: declared first, it matched a's publisher at once, before b's
+        # subscription had reached a, and the samples put then never went to b (seen under load: a
+        # get that waited for good)
         other: list[bytes] = []
         a.declare_subscriber(key, lambda smp: other.append(smp.payload.to_bytes()))
-        pub = declare_lockstep_publisher(a, key)
-        wait_until(lambda: pub.matching_status.matching, 5, "publisher matching")
         sent = [bytes([i]) * (i % 3) for i in range(40)]  # some of them empty
         for p in sent:
             pub.put(p)
-        assert [inbox.get() for _ in sent] == sent
+        deadline = time.monotonic() + 30.0  # (a lost sample fails the test instead of hanging it)
+        assert [inbox.get_until(deadline) for _ in sent] == sent
         stop = StopFlag(install=False)
         stop.on_set(inbox.wake)
         got: list[object] = []
@@ -345,7 +349,7 @@ def test_channel_inbox_delivers_in_order_and_a_wake_up_stays_in_its_session(rout
         # a sample of b's own after the wake-up: b's subscriber and a's both get it, and a wake-up
         # that had left b would have reached a before it (one session's puts on a key stay in order)
         b.put(key, b"marker")
-        assert inbox.get() == b"marker"
+        assert inbox.get_until(time.monotonic() + 30.0) == b"marker"
         wait_until(lambda: len(other) == len(sent) + 1, 5, "the other session's samples")
         assert other == [*sent, b"marker"]
 
