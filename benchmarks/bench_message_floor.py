@@ -162,6 +162,7 @@ def round_zenoh(messages: int, period: float) -> dict:
         free_tcp_port,
         make_config,
         open_session,
+        wait_matching,
     )
 
     port = free_tcp_port()
@@ -173,11 +174,8 @@ def round_zenoh(messages: int, period: float) -> dict:
             assert proc.stdout is not None
             if proc.stdout.readline().strip() != "ready":
                 raise RuntimeError("the zenoh echo process did not start")
-            deadline = time.monotonic() + 10.0
-            while not pub.matching_status.matching:  # (its subscriber declared and routed to us)
-                if time.monotonic() > deadline:
-                    raise RuntimeError("the zenoh echo process's subscriber was not seen in 10 s")
-                time.sleep(0.01)
+            if not wait_matching(pub, 10.0):  # (its subscriber declared and routed to us)
+                raise RuntimeError("the zenoh echo process's subscriber was not seen in 10 s")
             done = threading.Event()
 
             def watch() -> None:  # a dead echo process: the blocked get returns (None)
